@@ -1,0 +1,38 @@
+"""The exceptions dexman raises.
+
+Every error dexman raises on purpose is a :class:`DexmanError`. Errors about bad arguments are
+also :class:`ValueError` s, so code that already catches ``ValueError`` keeps working. The
+compiled core raises these same classes (the mapping lives in ``crates/dexman-py/src/error.rs``).
+"""
+
+from __future__ import annotations
+
+__all__ = [
+    "ConvergenceError",
+    "DegenerateGeometryError",
+    "DexmanError",
+    "InvalidInputError",
+]
+
+
+class DexmanError(Exception):
+    """Base class of every error dexman raises on purpose."""
+
+
+class InvalidInputError(DexmanError, ValueError):
+    """An argument is malformed: wrong shape or dtype, NaN/inf, out-of-range index, empty.
+
+    The message starts with the argument's name.
+    """
+
+
+class DegenerateGeometryError(InvalidInputError):
+    """The input is well formed but geometrically degenerate, so the result is undefined.
+
+    For example collinear points given to a rigid registration or a plane fit, or a mesh with
+    no face of non-zero area.
+    """
+
+
+class ConvergenceError(DexmanError, RuntimeError):
+    """An iterative method had nothing to work with (e.g. ICP found no correspondences)."""
