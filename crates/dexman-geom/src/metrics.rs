@@ -112,18 +112,11 @@ pub fn auc(values: &[f64], lo: f64, hi: f64, higher_is_better: bool) -> Result<f
     if let Some(i) = values.iter().position(|v| v.is_nan()) {
         return Err(invalid("errors", format!("value {i} is NaN")));
     }
+    // Sum distances above `lo` either way, so a perfect run of errors gives exactly 1.
     let span = hi - lo;
-    let total: f64 = values
-        .iter()
-        .map(|&v| {
-            if higher_is_better {
-                v.clamp(lo, hi) - lo
-            } else {
-                hi - v.clamp(lo, hi)
-            }
-        })
-        .sum();
-    Ok(total / (values.len() as f64 * span))
+    let above_lo = values.iter().map(|&v| v.clamp(lo, hi) - lo).sum::<f64>();
+    let frac = above_lo / (values.len() as f64 * span);
+    Ok(if higher_is_better { frac } else { 1.0 - frac })
 }
 
 /// Per-frame VSD score (App. B): among pixels where the mesh rendered under the aligned
