@@ -315,11 +315,14 @@ def _register_batch(P, Q, weights, with_scale, on_degenerate):
     if on_degenerate == "raise":
         for msg in errors:
             if msg is not None:
-                raise DegenerateGeometryError(msg) if "degenerate" in msg else InvalidInputError(msg)
+                cls = DegenerateGeometryError if "degenerate" in msg else InvalidInputError
+                raise cls(msg)
     return T, scale
 
 
-def kabsch_batch(P: Any, Q: Any, weights: Any = None, *, on_degenerate: str = "raise") -> np.ndarray:
+def kabsch_batch(
+    P: Any, Q: Any, weights: Any = None, *, on_degenerate: str = "raise"
+) -> np.ndarray:
     """:func:`kabsch` for each of ``B`` frames, in parallel.
 
     Args:
@@ -363,7 +366,10 @@ def fit_plane(
     """
     if ransac_threshold is not None:
         n, d, _ = fit_plane_ransac(
-            points, ransac_threshold, max_iterations=max_iterations, confidence=confidence,
+            points,
+            ransac_threshold,
+            max_iterations=max_iterations,
+            confidence=confidence,
             seed=seed,
         )
         return n, d
@@ -507,8 +513,12 @@ def rasterize(
     t = np.asarray(T)
     t = _floats(t, "T", (4, 4)) if t.ndim == 2 else _floats(t, "T", ("L", 4, 4))
     return _core.rasterize(
-        v, _faces(faces), t, _floats(K, "K", (3, 3)),
-        _positive_int(height, "height"), _positive_int(width, "width"),
+        v,
+        _faces(faces),
+        t,
+        _floats(K, "K", (3, 3)),
+        _positive_int(height, "height"),
+        _positive_int(width, "width"),
     )
 
 
@@ -517,8 +527,11 @@ def silhouette(vertices: Any, T: Any, K: Any, height: int, width: int) -> np.nda
     camera marks its nearest pixel, then a 1-pixel cross-shaped dilation (the failure-rate
     metric's rendering, DexMan App. B)."""
     return _core.silhouette(
-        _floats(vertices, "vertices", ("V", 3)), _floats(T, "T", (4, 4)),
-        _floats(K, "K", (3, 3)), _positive_int(height, "height"), _positive_int(width, "width"),
+        _floats(vertices, "vertices", ("V", 3)),
+        _floats(T, "T", (4, 4)),
+        _floats(K, "K", (3, 3)),
+        _positive_int(height, "height"),
+        _positive_int(width, "width"),
     )
 
 
@@ -551,8 +564,10 @@ def add_s(T_pred: Any, T_gt: Any, model_points: Any, *, align: bool = True) -> n
         ``(L,)`` errors in metres. Summarise with ``auc(errors, 0.10)``.
     """
     return _core.add_s(
-        _poses(T_pred, "T_pred"), _poses(T_gt, "T_gt"),
-        _floats(model_points, "model_points", ("N", 3)), bool(align),
+        _poses(T_pred, "T_pred"),
+        _poses(T_gt, "T_gt"),
+        _floats(model_points, "model_points", ("N", 3)),
+        bool(align),
     )
 
 
@@ -560,8 +575,10 @@ def add(T_pred: Any, T_gt: Any, model_points: Any, *, align: bool = True) -> np.
     """Per-frame ADD: mean distance between corresponding model points under the two poses,
     ``1/N Σ_i |(R̃ x_i + t̃) − (R* x_i + t*)|``, metres; arguments as :func:`add_s`."""
     return _core.add(
-        _poses(T_pred, "T_pred"), _poses(T_gt, "T_gt"),
-        _floats(model_points, "model_points", ("N", 3)), bool(align),
+        _poses(T_pred, "T_pred"),
+        _poses(T_gt, "T_gt"),
+        _floats(model_points, "model_points", ("N", 3)),
+        bool(align),
     )
 
 
@@ -618,8 +635,15 @@ def vsd(
     tp = _poses(T_pred, "T_pred")
     d = _floats(depth, "depth", (tp.shape[0], "H", "W"))
     return _core.vsd(
-        tp, _poses(T_gt, "T_gt"), _floats(vertices, "vertices", ("V", 3)), _faces(faces), d,
-        _masks(masks, "masks", d.shape), _floats(K, "K", (3, 3)), float(delta), bool(align),
+        tp,
+        _poses(T_gt, "T_gt"),
+        _floats(vertices, "vertices", ("V", 3)),
+        _faces(faces),
+        d,
+        _masks(masks, "masks", d.shape),
+        _floats(K, "K", (3, 3)),
+        float(delta),
+        bool(align),
     )
 
 
@@ -675,8 +699,14 @@ def failure_rate(
     m = _masks(masks, "masks", (tp.shape[0], "H", "W"))
     v = None if valid is None else _masks(valid, "valid", (tp.shape[0],))
     rate, ious, failed = _core.failure_rate(
-        tp, _poses(T_gt, "T_gt"), _floats(vertices, "vertices", ("V", 3)), m,
-        _floats(K, "K", (3, 3)), v, float(iou_threshold), bool(align),
+        tp,
+        _poses(T_gt, "T_gt"),
+        _floats(vertices, "vertices", ("V", 3)),
+        m,
+        _floats(K, "K", (3, 3)),
+        v,
+        float(iou_threshold),
+        bool(align),
     )
     return FailureRate(rate, ious, failed)
 
@@ -715,8 +745,11 @@ def affine_align(d_src: Any, d_dst: Any, mask: Any = None) -> tuple[float, float
     Returns:
         ``(alpha, beta)``; apply as ``alpha * d_src + beta``.
     """
-    a = _floats(d_src, "d_src", ("H", "W")) if np.ndim(d_src) == 2 else _floats(
-        d_src, "d_src", ("N",))
+    a = (
+        _floats(d_src, "d_src", ("H", "W"))
+        if np.ndim(d_src) == 2
+        else _floats(d_src, "d_src", ("N",))
+    )
     b = _floats(d_dst, "d_dst", a.shape)
     m = None if mask is None else _masks(mask, "mask", a.shape)
     return _core.affine_align(a, b, m)
