@@ -46,7 +46,7 @@ pub fn contact_pairs(
             "is empty; at least one object is needed",
         ));
     }
-    if keypoints.len() % j != 0 {
+    if !keypoints.len().is_multiple_of(j) {
         return Err(invalid("keypoints", "length is not a multiple of J"));
     }
     let t = keypoints.len() / j;

@@ -7,6 +7,9 @@
 //! `[f64; 16]` at the boundary and [`Rigid`] inside; batched inputs are flat and frame-major.
 //! Every fallible function returns [`GeomError`] naming the offending argument.
 
+// `!(x > 0.0)` is how the kernels reject NaN together with the out-of-range values.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
 pub mod contact;
 pub mod depth;
 pub mod error;

@@ -311,7 +311,7 @@ pub fn kabsch_batch(
     n: usize,
     weights: Option<&[f64]>,
 ) -> Result<Vec<Result<Rigid>>> {
-    if n == 0 || p.len() % n != 0 || p.len() != q.len() {
+    if n == 0 || !p.len().is_multiple_of(n) || p.len() != q.len() {
         return Err(invalid("P/Q", "must both have shape (B, N, 3) with N ≥ 1"));
     }
     if let Some(w) = weights {
@@ -334,7 +334,7 @@ pub fn umeyama_batch(
     n: usize,
     weights: Option<&[f64]>,
 ) -> Result<Vec<Result<Similarity>>> {
-    if n == 0 || p.len() % n != 0 || p.len() != q.len() {
+    if n == 0 || !p.len().is_multiple_of(n) || p.len() != q.len() {
         return Err(invalid("P/Q", "must both have shape (B, N, 3) with N ≥ 1"));
     }
     if let Some(w) = weights {

@@ -4,6 +4,9 @@
 //! released, numpy arrays out, errors through `error.rs`. Argument checking that needs Python
 //! (dtype coercion, defaults, docs) is in the Python façade.
 
+// Python functions return tuples of arrays; spelling them out is clearer than aliasing each.
+#![allow(clippy::type_complexity)]
+
 mod conv;
 mod error;
 
@@ -18,6 +21,9 @@ use numpy::{
 use pyo3::prelude::*;
 
 type F2<'py> = PyReadonlyArray2<'py, f64>;
+type A1<'py, T> = Bound<'py, PyArray1<T>>;
+type A2<'py, T> = Bound<'py, PyArray2<T>>;
+type A3<'py, T> = Bound<'py, PyArray3<T>>;
 type F3<'py> = PyReadonlyArray3<'py, f64>;
 
 #[pyfunction]
@@ -25,7 +31,7 @@ fn nearest_vertices<'py>(
     py: Python<'py>,
     points: F2<'py>,
     vertices: F2<'py>,
-) -> PyResult<(Bound<'py, PyArray1<i64>>, Bound<'py, PyArray1<f64>>)> {
+) -> PyResult<(A1<'py, i64>, A1<'py, f64>)> {
     let (p, v) = (
         conv::points(&points, "points")?,
         conv::points(&vertices, "vertices")?,
@@ -37,19 +43,13 @@ fn nearest_vertices<'py>(
     ))
 }
 
-#[allow(clippy::type_complexity)]
 #[pyfunction]
 fn closest_points_on_mesh<'py>(
     py: Python<'py>,
     points: F2<'py>,
     vertices: F2<'py>,
     faces: PyReadonlyArray2<'py, i64>,
-) -> PyResult<(
-    Bound<'py, PyArray2<f64>>,
-    Bound<'py, PyArray1<f64>>,
-    Bound<'py, PyArray1<i64>>,
-    Bound<'py, PyArray2<f64>>,
-)> {
+) -> PyResult<(A2<'py, f64>, A1<'py, f64>, A1<'py, i64>, A2<'py, f64>)> {
     let (p, v, f) = (
         conv::points(&points, "points")?,
         conv::points(&vertices, "vertices")?,
@@ -66,7 +66,6 @@ fn closest_points_on_mesh<'py>(
     ))
 }
 
-#[allow(clippy::type_complexity)]
 #[pyfunction]
 fn contact_pairs<'py>(
     py: Python<'py>,
@@ -75,11 +74,11 @@ fn contact_pairs<'py>(
     poses: PyReadonlyArray<'py, f64, numpy::Ix4>,
     thresholds: PyReadonlyArray1<'py, f64>,
 ) -> PyResult<(
-    Bound<'py, PyArray1<i64>>,
-    Bound<'py, PyArray1<i64>>,
-    Bound<'py, PyArray1<i64>>,
-    Bound<'py, PyArray1<i64>>,
-    Bound<'py, PyArray1<f64>>,
+    A1<'py, i64>,
+    A1<'py, i64>,
+    A1<'py, i64>,
+    A1<'py, i64>,
+    A1<'py, f64>,
 )> {
     let ks = keypoints.shape().to_vec();
     if ks[2] != 3 {
@@ -129,7 +128,7 @@ fn kabsch<'py>(
     p: F2<'py>,
     q: F2<'py>,
     weights: Option<PyReadonlyArray1<'py, f64>>,
-) -> PyResult<Bound<'py, PyArray2<f64>>> {
+) -> PyResult<A2<'py, f64>> {
     let (a, b) = (conv::points(&p, "P")?, conv::points(&q, "Q")?);
     let w = weights.as_ref().map(|w| slice(w, "weights")).transpose()?;
     let t = py.detach(|| g::register::kabsch(a, b, w)).py_err()?;
@@ -143,7 +142,7 @@ fn umeyama<'py>(
     p: F2<'py>,
     q: F2<'py>,
     weights: Option<PyReadonlyArray1<'py, f64>>,
-) -> PyResult<(Bound<'py, PyArray2<f64>>, f64)> {
+) -> PyResult<(A2<'py, f64>, f64)> {
     let (a, b) = (conv::points(&p, "P")?, conv::points(&q, "Q")?);
     let w = weights.as_ref().map(|w| slice(w, "weights")).transpose()?;
     let s = py.detach(|| g::register::umeyama(a, b, w)).py_err()?;
@@ -159,7 +158,7 @@ fn kabsch_ransac<'py>(
     max_iterations: usize,
     confidence: f64,
     seed: u64,
-) -> PyResult<(Bound<'py, PyArray2<f64>>, Bound<'py, PyArray1<bool>>)> {
+) -> PyResult<(A2<'py, f64>, A1<'py, bool>)> {
     let (a, b) = (conv::points(&p, "P")?, conv::points(&q, "Q")?);
     let opts = g::register::RansacOptions {
         threshold,
@@ -192,7 +191,6 @@ fn batch_inputs<'a>(
 }
 
 /// `(T (B,4,4), scale (B,), errors: list[str | None])`; failed frames hold NaN.
-#[allow(clippy::type_complexity)]
 #[pyfunction]
 #[pyo3(signature = (p, q, weights=None, with_scale=false))]
 fn register_batch<'py>(
@@ -201,11 +199,7 @@ fn register_batch<'py>(
     q: F3<'py>,
     weights: Option<PyReadonlyArray2<'py, f64>>,
     with_scale: bool,
-) -> PyResult<(
-    Bound<'py, PyArray3<f64>>,
-    Bound<'py, PyArray1<f64>>,
-    Vec<Option<String>>,
-)> {
+) -> PyResult<(A3<'py, f64>, A1<'py, f64>, Vec<Option<String>>)> {
     let (a, b, n) = batch_inputs(&p, &q)?;
     if let Some(w) = &weights {
         if w.shape() != [p.shape()[0], n] {
@@ -259,13 +253,12 @@ fn register_batch<'py>(
 }
 
 #[pyfunction]
-fn fit_plane<'py>(py: Python<'py>, points: F2<'py>) -> PyResult<(Bound<'py, PyArray1<f64>>, f64)> {
+fn fit_plane<'py>(py: Python<'py>, points: F2<'py>) -> PyResult<(A1<'py, f64>, f64)> {
     let p = conv::points(&points, "points")?;
     let pl = py.detach(|| g::plane::fit_plane(p)).py_err()?;
     Ok((vec_out(py, pl.normal.to_vec()), pl.offset))
 }
 
-#[allow(clippy::type_complexity)]
 #[pyfunction]
 fn fit_plane_ransac<'py>(
     py: Python<'py>,
@@ -274,7 +267,7 @@ fn fit_plane_ransac<'py>(
     max_iterations: usize,
     confidence: f64,
     seed: u64,
-) -> PyResult<(Bound<'py, PyArray1<f64>>, f64, Bound<'py, PyArray1<bool>>)> {
+) -> PyResult<(A1<'py, f64>, f64, A1<'py, bool>)> {
     let p = conv::points(&points, "points")?;
     let opts = g::plane::PlaneRansacOptions {
         threshold,
@@ -292,7 +285,7 @@ fn fit_plane_ransac<'py>(
     ))
 }
 
-#[allow(clippy::too_many_arguments, clippy::type_complexity)]
+#[allow(clippy::too_many_arguments)]
 #[pyfunction]
 #[pyo3(signature = (source, target, init, max_correspondence_distance, max_iterations, tolerance, target_normals=None, normal_neighbours=16))]
 fn icp<'py>(
@@ -305,7 +298,7 @@ fn icp<'py>(
     tolerance: f64,
     target_normals: Option<F2<'py>>,
     normal_neighbours: usize,
-) -> PyResult<(Bound<'py, PyArray2<f64>>, f64, f64, usize, bool)> {
+) -> PyResult<(A2<'py, f64>, f64, f64, usize, bool)> {
     let (s, t) = (
         conv::points(&source, "source")?,
         conv::points(&target, "target")?,
@@ -332,11 +325,7 @@ fn icp<'py>(
 }
 
 #[pyfunction]
-fn estimate_normals<'py>(
-    py: Python<'py>,
-    points: F2<'py>,
-    k: usize,
-) -> PyResult<Bound<'py, PyArray2<f64>>> {
+fn estimate_normals<'py>(py: Python<'py>, points: F2<'py>, k: usize) -> PyResult<A2<'py, f64>> {
     let p = conv::points(&points, "points")?;
     let n = py
         .detach(|| {
@@ -422,7 +411,7 @@ fn align_first_frame<'py>(
     py: Python<'py>,
     t_pred: F3<'py>,
     t_gt: F3<'py>,
-) -> PyResult<Bound<'py, PyArray3<f64>>> {
+) -> PyResult<A3<'py, f64>> {
     let (p, g) = trajectories(&t_pred, &t_gt)?;
     let a = g::metrics::align_first_frame(&p, &g).py_err()?;
     Ok(matrices_out(
@@ -438,7 +427,7 @@ fn add_s<'py>(
     t_gt: F3<'py>,
     model_points: F2<'py>,
     align: bool,
-) -> PyResult<Bound<'py, PyArray1<f64>>> {
+) -> PyResult<A1<'py, f64>> {
     let (p, g) = trajectories(&t_pred, &t_gt)?;
     let m = conv::points(&model_points, "model_points")?;
     Ok(vec_out(
@@ -454,7 +443,7 @@ fn add<'py>(
     t_gt: F3<'py>,
     model_points: F2<'py>,
     align: bool,
-) -> PyResult<Bound<'py, PyArray1<f64>>> {
+) -> PyResult<A1<'py, f64>> {
     let (p, g) = trajectories(&t_pred, &t_gt)?;
     let m = conv::points(&model_points, "model_points")?;
     Ok(vec_out(
@@ -507,7 +496,7 @@ fn vsd<'py>(
     k: F2<'py>,
     delta: f64,
     align: bool,
-) -> PyResult<Bound<'py, PyArray1<f64>>> {
+) -> PyResult<A1<'py, f64>> {
     let (p, g) = trajectories(&t_pred, &t_gt)?;
     let (v, f) = (
         conv::points(&vertices, "vertices")?,
@@ -535,7 +524,7 @@ fn mask_iou<'py>(
     py: Python<'py>,
     mask_pred: PyReadonlyArray3<'py, bool>,
     mask_gt: PyReadonlyArray3<'py, bool>,
-) -> PyResult<Bound<'py, PyArray1<f64>>> {
+) -> PyResult<A1<'py, f64>> {
     let s = mask_pred.shape().to_vec();
     if mask_gt.shape() != s.as_slice() {
         return Err(invalid(
@@ -551,7 +540,7 @@ fn mask_iou<'py>(
     ))
 }
 
-#[allow(clippy::too_many_arguments, clippy::type_complexity)]
+#[allow(clippy::too_many_arguments)]
 #[pyfunction]
 #[pyo3(signature = (t_pred, t_gt, vertices, masks, k, valid, iou_threshold, align))]
 fn failure_rate<'py>(
@@ -564,7 +553,7 @@ fn failure_rate<'py>(
     valid: Option<PyReadonlyArray1<'py, bool>>,
     iou_threshold: f64,
     align: bool,
-) -> PyResult<(f64, Bound<'py, PyArray1<f64>>, Bound<'py, PyArray1<bool>>)> {
+) -> PyResult<(f64, A1<'py, f64>, A1<'py, bool>)> {
     let (p, g) = trajectories(&t_pred, &t_gt)?;
     let v = conv::points(&vertices, "vertices")?;
     let (m, h, w) = image_stack(&masks, "masks", p.len())?;
@@ -583,7 +572,7 @@ fn temporal_stability<'py>(
     t_pred: F3<'py>,
     t_gt: F3<'py>,
     align: bool,
-) -> PyResult<(f64, f64, Bound<'py, PyArray1<f64>>)> {
+) -> PyResult<(f64, f64, A1<'py, f64>)> {
     let (p, g) = trajectories(&t_pred, &t_gt)?;
     let (mean, std, s) = g::metrics::temporal_stability(&p, &g, align).py_err()?;
     Ok((mean, std, vec_out(py, s)))
@@ -629,7 +618,7 @@ fn unproject_depth<'py>(
     depth_map: F2<'py>,
     k: F2<'py>,
     mask: Option<PyReadonlyArray2<'py, bool>>,
-) -> PyResult<Bound<'py, PyArray2<f64>>> {
+) -> PyResult<A2<'py, f64>> {
     let s = depth_map.shape().to_vec();
     if let Some(m) = &mask {
         if m.shape() != s.as_slice() {

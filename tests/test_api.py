@@ -1,0 +1,222 @@
+"""The binding's contract: clear errors naming the argument, the GIL released, the stub in
+step with the module, thread control, and fork safety."""
+
+from __future__ import annotations
+
+import ast
+import inspect
+import multiprocessing as mp
+import threading
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import dexman
+from dexman import _core, geom
+from dexman.errors import DegenerateGeometryError, DexmanError, InvalidInputError
+
+CUBE_V = np.array(
+    [[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [0, 0, 1], [1, 0, 1], [1, 1, 1], [0, 1, 1.0]]
+)
+CUBE_F = np.array(
+    [[0, 2, 1], [0, 3, 2], [4, 5, 6], [4, 6, 7], [0, 1, 5], [0, 5, 4],
+     [1, 2, 6], [1, 6, 5], [2, 3, 7], [2, 7, 6], [3, 0, 4], [3, 4, 7]]
+)  # fmt: skip
+P = np.random.default_rng(0).normal(size=(20, 3))
+NAN_P = P.copy()
+NAN_P[3, 1] = np.nan
+INF_P = P.copy()
+INF_P[0, 0] = np.inf
+EYE = np.eye(4)
+POSES = np.tile(EYE, (3, 1, 1))
+K = np.array([[100.0, 0, 32], [0, 100, 24], [0, 0, 1]])
+SCALED = np.diag([2.0, 1, 1, 1])
+
+BAD_CALLS = {
+    "nan points": (lambda: geom.nearest_vertices(NAN_P, P), "points"),
+    "inf vertices": (lambda: geom.nearest_vertices(P, INF_P), "vertices"),
+    "empty vertices": (lambda: geom.nearest_vertices(P, np.zeros((0, 3))), "vertices"),
+    "points (N,2)": (lambda: geom.nearest_vertices(P[:, :2], P), "points"),
+    "complex points": (lambda: geom.nearest_vertices(P.astype(complex), P), "points"),
+    "string points": (lambda: geom.nearest_vertices([["a", "b", "c"]], P), "points"),
+    "ragged points": (lambda: geom.nearest_vertices([[1, 2, 3], [1, 2]], P), "points"),
+    "no faces": (lambda: geom.closest_points_on_mesh(P, CUBE_V, np.zeros((0, 3), int)), "faces"),
+    "float faces": (lambda: geom.closest_points_on_mesh(P, CUBE_V, CUBE_F.astype(float)), "faces"),
+    "face index out of range": (
+        lambda: geom.closest_points_on_mesh(P, CUBE_V, CUBE_F + 1),
+        "faces",
+    ),
+    "negative face index": (lambda: geom.closest_points_on_mesh(P, CUBE_V, CUBE_F - 1), "faces"),
+    "collinear mesh": (
+        lambda: geom.closest_points_on_mesh(P, np.outer(np.arange(3.0), [1, 1, 1]), [[0, 1, 2]]),
+        "faces",
+    ),
+    "nan mesh vertex": (lambda: geom.closest_points_on_mesh(P, NAN_P[:8], CUBE_F), "vertices"),
+    "contact keypoints (T,J,2)": (
+        lambda: geom.contact_pairs(np.zeros((3, 2, 2)), [P], POSES[:, None], [0.1, 0.1]),
+        "keypoints",
+    ),
+    "contact poses wrong T": (
+        lambda: geom.contact_pairs(np.zeros((2, 2, 3)), [P], POSES[:, None], [0.1, 0.1]),
+        "poses",
+    ),
+    "contact non-rigid pose": (
+        lambda: geom.contact_pairs(np.zeros((1, 2, 3)), [P], SCALED[None, None], 0.1),
+        "poses",
+    ),
+    "contact no objects": (
+        lambda: geom.contact_pairs(np.zeros((1, 2, 3)), [], np.zeros((1, 0, 4, 4)), 0.1),
+        "objects",
+    ),
+    "contact thresholds length": (
+        lambda: geom.contact_pairs(np.zeros((1, 2, 3)), [P], EYE[None, None], [0.1]),
+        "thresholds",
+    ),
+    "contact negative threshold": (
+        lambda: geom.contact_pairs(np.zeros((1, 2, 3)), [P], EYE[None, None], [0.1, -1]),
+        "thresholds",
+    ),
+    "contact nan keypoint": (
+        lambda: geom.contact_pairs(np.full((1, 2, 3), np.nan), [P], EYE[None, None], 0.1),
+        "keypoints",
+    ),
+    "kabsch mismatched": (lambda: geom.kabsch(P, P[:10]), "Q"),
+    "kabsch two points": (lambda: geom.kabsch(P[:2], P[:2]), "P"),
+    "kabsch collinear": (lambda: geom.kabsch(np.outer(np.arange(5.0), [1, 0, 0]), P[:5]), "P"),
+    "kabsch nan": (lambda: geom.kabsch(NAN_P, P), "P"),
+    "kabsch negative weight": (lambda: geom.kabsch(P, P, -np.ones(20)), "weights"),
+    "kabsch zero weights": (lambda: geom.kabsch(P, P, np.zeros(20)), "weights"),
+    "umeyama coincident": (lambda: geom.umeyama(np.ones((5, 3)), P[:5]), "P"),
+    "ransac threshold": (lambda: geom.kabsch_ransac(P, P, threshold=0.0), "threshold"),
+    "ransac iterations": (lambda: geom.kabsch_ransac(P, P, max_iterations=0), "max_iterations"),
+    "plane collinear": (lambda: geom.fit_plane(np.outer(np.arange(5.0), [1, 2, 3])), "points"),
+    "plane two points": (lambda: geom.fit_plane(P[:2]), "points"),
+    "plane empty": (lambda: geom.fit_plane(np.zeros((0, 3))), "points"),
+    "icp nan target": (lambda: geom.icp(P, NAN_P), "target"),
+    "icp bad distance": (lambda: geom.icp(P, P, max_correspondence_distance=-1), "max_corr"),
+    "raster K": (lambda: geom.rasterize(CUBE_V, CUBE_F, EYE, np.eye(3) * 0, 4, 4), "K"),
+    "raster height": (lambda: geom.rasterize(CUBE_V, CUBE_F, EYE, K, 0, 4), "height"),
+    "raster T shape": (lambda: geom.rasterize(CUBE_V, CUBE_F, EYE[:3], K, 4, 4), "T"),
+    "add_s lengths": (lambda: geom.add_s(POSES, POSES[:2], P), "T_gt"),
+    "add_s nan pose": (lambda: geom.add_s(np.full((2, 4, 4), np.nan), POSES[:2], P), "T_pred"),
+    "add_s empty model": (lambda: geom.add_s(POSES, POSES, np.zeros((0, 3))), "model_points"),
+    "auc nan": (lambda: geom.auc([0.1, np.nan]), "errors"),
+    "auc range": (lambda: geom.auc([0.1], max_threshold=0.0), "threshold"),
+    "stability one frame": (lambda: geom.temporal_stability(POSES[:1], POSES[:1]), "T_pred"),
+    "affine shapes": (lambda: geom.affine_align(np.ones((4, 4)), np.ones((4, 5))), "d_dst"),
+    "affine constant": (lambda: geom.affine_align(np.ones((4, 4)), np.ones((4, 4))), "d_src"),
+    "threads zero": (lambda: geom.set_num_threads(0), "n"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD_CALLS))
+def test_bad_input_raises_a_dexman_error_naming_the_argument(case):
+    call, arg = BAD_CALLS[case]
+    with pytest.raises(DexmanError) as info:
+        call()
+    assert isinstance(info.value, ValueError)
+    assert arg in str(info.value), f"{case}: {info.value!r} does not name {arg!r}"
+
+
+def test_degenerate_errors_have_their_own_class():
+    with pytest.raises(DegenerateGeometryError):
+        geom.kabsch(np.outer(np.arange(5.0), [1, 0, 0]), P[:5])
+    with pytest.raises(DegenerateGeometryError):
+        geom.closest_points_on_mesh(P, CUBE_V, np.zeros((0, 3), int))
+    assert issubclass(DegenerateGeometryError, InvalidInputError)
+    assert dexman.DexmanError is DexmanError
+
+
+def test_empty_queries_are_fine():
+    idx, d = geom.nearest_vertices(np.zeros((0, 3)), P)
+    assert idx.shape == (0,) and d.shape == (0,)
+    res = geom.closest_points_on_mesh(np.zeros((0, 3)), CUBE_V, CUBE_F)
+    assert res.points.shape == (0, 3)
+
+
+def test_non_contiguous_and_integer_inputs_are_converted():
+    big = np.asfortranarray(np.random.default_rng(1).normal(size=(50, 6)))[:, ::2]
+    assert not big.flags.c_contiguous
+    idx, _ = geom.nearest_vertices(big, big)
+    np.testing.assert_array_equal(idx, np.arange(50))
+    T = geom.kabsch(np.eye(3, dtype=int) * 2, np.eye(3, dtype=int) * 2)
+    np.testing.assert_allclose(T, np.eye(4), atol=1e-12)
+
+
+def test_long_calls_release_the_gil():
+    rng = np.random.default_rng(0)
+    model = rng.normal(size=(100_000, 3))
+    poses = np.tile(np.eye(4), (40, 1, 1))
+    poses[:, :3, 3] = rng.normal(scale=0.01, size=(40, 3))
+    done = threading.Event()
+
+    def work():
+        geom.add_s(poses, np.tile(np.eye(4), (40, 1, 1)), model, align=False)
+        done.set()
+
+    t = threading.Thread(target=work)
+    t.start()
+    ticks = 0
+    while not done.is_set():
+        ticks += 1
+    t.join()
+    # Had the call held the GIL, this loop could not have run while it worked.
+    assert ticks > 10_000
+
+
+def _stub_functions() -> dict[str, list[str]]:
+    tree = ast.parse(Path(_core.__file__).with_name("_core.pyi").read_text())
+    return {
+        n.name: [a.arg for a in n.args.args] for n in tree.body if isinstance(n, ast.FunctionDef)
+    }
+
+
+def test_stub_matches_the_compiled_module():
+    stub = _stub_functions()
+    public = {n for n in dir(_core) if not n.startswith("_")}
+    assert set(stub) == public
+    for name, params in stub.items():
+        sig = inspect.signature(getattr(_core, name))
+        assert list(sig.parameters) == params, name
+    assert (Path(dexman.__file__).parent / "py.typed").is_file()
+
+
+def test_thread_count_can_be_set_and_results_do_not_depend_on_it():
+    rng = np.random.default_rng(3)
+    pts, verts = rng.normal(size=(20_000, 3)), rng.normal(size=(5000, 3))
+    before = geom.get_num_threads()
+    try:
+        geom.set_num_threads(1)
+        assert geom.get_num_threads() == 1
+        one = geom.nearest_vertices(pts, verts)
+        geom.set_num_threads(2)
+        two = geom.nearest_vertices(pts, verts)
+    finally:
+        geom.set_num_threads(None)
+    assert geom.get_num_threads() == before
+    np.testing.assert_array_equal(one[0], two[0])
+    np.testing.assert_array_equal(one[1], two[1])
+
+
+def _child(q):
+    rng = np.random.default_rng(5)
+    pts, verts = rng.normal(size=(50_000, 3)), rng.normal(size=(5000, 3))
+    q.put(float(geom.nearest_vertices(pts, verts)[1].sum()))
+
+
+def test_kernels_work_in_a_forked_child_after_the_parent_used_the_pool():
+    geom.set_num_threads(2)
+    try:
+        rng = np.random.default_rng(5)
+        pts, verts = rng.normal(size=(50_000, 3)), rng.normal(size=(5000, 3))
+        expected = float(geom.nearest_vertices(pts, verts)[1].sum())
+        ctx = mp.get_context("fork")
+        q = ctx.Queue()
+        p = ctx.Process(target=_child, args=(q,))
+        p.start()
+        p.join(timeout=60)
+        assert p.exitcode == 0, "the forked child hung or crashed"
+        assert q.get(timeout=5) == expected
+    finally:
+        geom.set_num_threads(None)
