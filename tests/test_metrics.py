@@ -18,8 +18,6 @@ from scipy.spatial.transform import Rotation
 from dexman import DexmanError, geom
 from dexman.errors import InvalidInputError
 
-YCB_NAMES = ("003_cracker_box", "005_tomato_soup_can", "006_mustard_bottle")
-
 # Camera of the image-based metrics: 160×120, fx = fy = 500, principal point at the centre.
 H, W = 120, 160
 K = np.array([[500.0, 0.0, 79.5], [0.0, 500.0, 59.5], [0.0, 0.0, 1.0]])
@@ -86,13 +84,18 @@ def ref_align(T_pred: np.ndarray, T_gt: np.ndarray) -> np.ndarray:
 
 def ref_add_s(T_pred, T_gt, x, align):
     Tp = ref_align(T_pred, T_gt) if align else T_pred
-    return np.array([cdist(apply(p, x), apply(g, x)).min(1).mean() for p, g in zip(Tp, T_gt)])
+    return np.array(
+        [cdist(apply(p, x), apply(g, x)).min(1).mean() for p, g in zip(Tp, T_gt, strict=True)]
+    )
 
 
 def ref_add(T_pred, T_gt, x, align):
     Tp = ref_align(T_pred, T_gt) if align else T_pred
     return np.array(
-        [np.linalg.norm(apply(p, x) - apply(g, x), axis=1).mean() for p, g in zip(Tp, T_gt)]
+        [
+            np.linalg.norm(apply(p, x) - apply(g, x), axis=1).mean()
+            for p, g in zip(Tp, T_gt, strict=True)
+        ]
     )
 
 
@@ -212,8 +215,10 @@ def test_add_s_matches_brute_force_on_ycb_vertices(align):
     x = verts[rng.choice(len(verts), 2000, replace=False)]
     T_gt = camera_trajectory(rng, 5)
     T_pred = np.stack(
-        [pose(small_rot(rng, 0.1) @ g[:3, :3], g[:3, 3] + rng.normal(scale=0.01, size=3))
-         for g in T_gt]
+        [
+            pose(small_rot(rng, 0.1) @ g[:3, :3], g[:3, 3] + rng.normal(scale=0.01, size=3))
+            for g in T_gt
+        ]
     )
     got = geom.add_s(T_pred, T_gt, x, align=align)
     np.testing.assert_allclose(got, ref_add_s(T_pred, T_gt, x, align), rtol=0, atol=1e-9)
@@ -373,9 +378,7 @@ def test_auc_matches_dense_threshold_sampling():
     rng = np.random.default_rng(7)
     errors = np.concatenate([rng.uniform(0, 0.15, 200), [np.inf] * 5, [0.0] * 3])
     for lo, hi in [(0.0, 0.1), (0.02, 0.05)]:
-        assert geom.auc(errors, hi, lo) == pytest.approx(
-            ref_auc_dense(errors, hi, lo), abs=1e-4
-        )
+        assert geom.auc(errors, hi, lo) == pytest.approx(ref_auc_dense(errors, hi, lo), abs=1e-4)
     scores = rng.uniform(0, 1, 300)
     assert geom.auc(scores, 0.5, 0.1, higher_is_better=True) == pytest.approx(
         ref_auc_dense(scores, 0.5, 0.1, higher_is_better=True), abs=1e-4
@@ -463,8 +466,10 @@ def test_vsd_matches_numpy_on_noisy_observations(align):
         depth[f] = d
         masks[f] = (m & (rng.uniform(size=m.shape) > 0.1)) | (rng.uniform(size=m.shape) < 0.02)
     T_pred = np.stack(
-        [pose(small_rot(rng, 0.05) @ g[:3, :3], g[:3, 3] + rng.normal(scale=0.01, size=3))
-         for g in T_gt]
+        [
+            pose(small_rot(rng, 0.05) @ g[:3, :3], g[:3, 3] + rng.normal(scale=0.01, size=3))
+            for g in T_gt
+        ]
     )
     # One frame that does not overlap the observation at all: score 0.
     T_pred[-1, 0, 3] += 1.0
@@ -498,7 +503,7 @@ def test_mask_iou_matches_numpy():
     a[4] = False
     b[4] = False  # both empty
     got = geom.mask_iou(a, b)
-    ref = np.array([ref_iou(x, y) for x, y in zip(a, b)])
+    ref = np.array([ref_iou(x, y) for x, y in zip(a, b, strict=True)])
     np.testing.assert_allclose(got, ref, rtol=0, atol=1e-15)
     np.testing.assert_array_equal(got[2:], [1.0, 0.0, 1.0])
     single = geom.mask_iou(a[0], b[0])
@@ -571,13 +576,15 @@ def test_failure_rate_iou_matches_numpy(align):
     T_gt = camera_trajectory(rng, L, z=0.6)
     masks = observed_silhouettes(verts, T_gt)
     T_pred = np.stack(
-        [pose(small_rot(rng, 0.1 * i) @ g[:3, :3], g[:3, 3] + [0.015 * i, 0.0, 0.0])
-         for i, g in enumerate(T_gt)]
+        [
+            pose(small_rot(rng, 0.1 * i) @ g[:3, :3], g[:3, 3] + [0.015 * i, 0.0, 0.0])
+            for i, g in enumerate(T_gt)
+        ]
     )
     thr = 0.5
     res = geom.failure_rate(T_pred, T_gt, verts, masks, K, iou_threshold=thr, align=align)
     Tp = ref_align(T_pred, T_gt) if align else T_pred
-    ref = np.array([ref_iou(ref_silhouette(verts, p), m) for p, m in zip(Tp, masks)])
+    ref = np.array([ref_iou(ref_silhouette(verts, p), m) for p, m in zip(Tp, masks, strict=True)])
     np.testing.assert_allclose(res.iou, ref, rtol=0, atol=1e-15)
     np.testing.assert_array_equal(res.failed, ref < thr)
     assert 0 < res.failed.sum() < L  # the threshold splits the frames
@@ -593,8 +600,10 @@ def test_temporal_stability_matches_numpy(align):
     L = 12
     T_gt = camera_trajectory(rng, L)
     T_pred = np.stack(
-        [pose(small_rot(rng, 0.05) @ g[:3, :3], g[:3, 3] + rng.normal(scale=0.005, size=3))
-         for g in T_gt]
+        [
+            pose(small_rot(rng, 0.05) @ g[:3, :3], g[:3, 3] + rng.normal(scale=0.005, size=3))
+            for g in T_gt
+        ]
     )
     res = geom.temporal_stability(T_pred, T_gt, align=align)
     mean, std, scores = ref_temporal(T_pred, T_gt)

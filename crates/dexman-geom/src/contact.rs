@@ -74,19 +74,19 @@ pub fn contact_pairs(
     }
     check_finite("keypoints", keypoints.as_flattened())?;
     let poses = Rigid::batch_from_row_major("poses", poses)?;
-    let indices: Vec<PointIndex> = objects
-        .iter()
-        .enumerate()
-        .map(|(k, v)| PointIndex::new(&format!("objects[{k}]"), v))
-        .collect::<Result<_>>()?;
-    // Most keypoints are far from every object; the per-frame work is J·O tree queries.
+    let indices: Vec<PointIndex> = parallel::map_range(objects.len(), 1, |k| {
+        PointIndex::new(&format!("objects[{k}]"), objects[k])
+    })
+    .into_iter()
+    .collect::<Result<_>>()?;
+    // Only pairs within τ_j are kept, so each search is bounded by τ_j: keypoints far from an
+    // object (most of them, most of the time) are dismissed near the tree's root.
     let per_frame = parallel::map_range(t, 8, |f| {
         let mut rows = Vec::new();
         for (jj, p) in keypoints[f * j..(f + 1) * j].iter().enumerate() {
             for (oo, index) in indices.iter().enumerate() {
                 let q = poses[f * o + oo].apply_inverse(p);
-                let (v, d) = index.nearest(&q);
-                if d <= thresholds[jj] {
+                if let Some((v, d)) = index.nearest_within(&q, thresholds[jj]) {
                     rows.push((jj as u32, oo as u32, v as u64, d));
                 }
             }

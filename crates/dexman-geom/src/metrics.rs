@@ -3,7 +3,7 @@
 //! first frame.
 
 use crate::error::{invalid, Result};
-use crate::nearest::PointIndex;
+use crate::nearest::{spatial_order, PointIndex};
 use crate::parallel;
 use crate::raster::{check_stack, project_silhouette, RasterMesh};
 use crate::types::{check_points, dist, rotation_angle, Rigid, P3};
@@ -56,26 +56,31 @@ pub fn add_s(pred: &[Rigid], gt: &[Rigid], model: &[P3], align: bool) -> Result<
     check_points("model_points", model)?;
     let pred = maybe_align(pred, gt, align)?;
     // |R x_i + t − (R* x_j + t*)| = |R*ᵀ(R x_i + t − t*) − x_j|: one tree on the model serves
-    // every frame.
+    // every frame. The model is walked in space-filling-curve order: consecutive queries then
+    // land in the same tree leaves.
     let index = PointIndex::new("model_points", model)?;
-    let n = model.len();
+    let ordered: Vec<P3> = spatial_order(model)
+        .iter()
+        .map(|&i| model[i as usize])
+        .collect();
+    let n = model.len() as f64;
     let per_frame = |f: usize| {
         let rel = gt[f].inverse().compose(&pred[f]);
-        let mut sum = 0.0;
-        for x in model {
-            sum += index.nearest(&rel.apply(x)).1;
-        }
-        sum / n as f64
+        ordered
+            .iter()
+            .map(|x| index.nearest(&rel.apply(x)).1)
+            .sum::<f64>()
+            / n
     };
-    // Parallel over frames when there are several, over points when there is one long frame.
+    // Parallel over frames when there are several, over points when there are few frames.
     if pred.len() >= 2 * parallel::num_threads() {
         Ok(parallel::map_range(pred.len(), 1, per_frame))
     } else {
         Ok((0..pred.len())
             .map(|f| {
                 let rel = gt[f].inverse().compose(&pred[f]);
-                let q: Vec<P3> = model.iter().map(|x| rel.apply(x)).collect();
-                index.nearest_many(&q).1.iter().sum::<f64>() / n as f64
+                let q: Vec<P3> = ordered.iter().map(|x| rel.apply(x)).collect();
+                index.nearest_many(&q).1.iter().sum::<f64>() / n
             })
             .collect())
     }
