@@ -1,8 +1,12 @@
 """Geometry kernels side by side with the scipy / numpy / trimesh way of doing the same work.
 
-Each workload runs on the same inputs with the same number of threads for both sides (scipy's
-``workers``); times are the best of several repeats, and every pair of results is compared
-(``max_abs_diff``). Run ``python benchmarks/geom.py --quick --json`` for one JSON object.
+Both sides get the same inputs in the same run; times are the best of several repeats, and
+every pair of results is compared (``max_abs_diff``). The scipy peers are timed twice: as they
+are usually called (``cKDTree.query`` with its default single worker, e.g. the BOP toolkit's
+ADD-S), which gives the ``*_speedup`` keys, and with ``workers`` equal to our thread count,
+which gives the ``*_speedup_same_threads`` keys.
+
+    python benchmarks/geom.py --quick --json
 """
 
 from __future__ import annotations
@@ -133,9 +137,17 @@ def run(quick: bool) -> dict:
     T_gt = random_poses(rng, frames)
     T_pred = perturb(rng, T_gt)
     t_ours, ours = best_of(lambda: geom.add_s(T_pred, T_gt, pts), repeats)
-    t_ref, ref = best_of(lambda: scipy_add_s(T_pred, T_gt, pts, threads), 1 if quick else 2)
-    res.update(add_s_s=t_ours, scipy_add_s_s=t_ref, add_s_speedup=t_ref / t_ours)
-    diffs["add_s"] = float(np.abs(ours - ref).max())
+    t_ref, ref = best_of(lambda: scipy_add_s(T_pred, T_gt, pts, 1), 1 if quick else 2)
+    t_ref_mt, ref_mt = best_of(lambda: scipy_add_s(T_pred, T_gt, pts, threads), 1)
+    res.update(
+        add_s_s=t_ours,
+        scipy_add_s_s=t_ref,
+        scipy_add_s_same_threads_s=t_ref_mt,
+        add_s_speedup=t_ref / t_ours,
+        add_s_speedup_same_threads=t_ref_mt / t_ours,
+        add_s_mean_error_m=float(ours.mean()),
+    )
+    diffs["add_s"] = float(max(np.abs(ours - ref).max(), np.abs(ours - ref_mt).max()))
 
     # Contact pairs: 300 frames, 18 keypoints, 2 objects of 20k vertices.
     objects = [model_points(rng, nv), model_points(rng, nv) * 1.5]
@@ -150,12 +162,17 @@ def run(quick: bool) -> dict:
     thresholds = np.array([0.03] * 5 + [0.05] * 4 + [0.03] * 5 + [0.05] * 4)
     t_ours, cp = best_of(lambda: geom.contact_pairs(keypoints, objects, poses, thresholds), repeats)
     t_ref, ref = best_of(
+        lambda: scipy_contact_pairs(keypoints, objects, poses, thresholds, 1), repeats
+    )
+    t_ref_mt, _ = best_of(
         lambda: scipy_contact_pairs(keypoints, objects, poses, thresholds, threads), repeats
     )
     res.update(
         contact_pairs_s=t_ours,
         scipy_contact_pairs_s=t_ref,
+        scipy_contact_pairs_same_threads_s=t_ref_mt,
         contact_pairs_speedup=t_ref / t_ours,
+        contact_pairs_speedup_same_threads=t_ref_mt / t_ours,
         contact_pairs_found=len(cp),
     )
     keys = [cp.frame, cp.keypoint, cp.object]
@@ -167,8 +184,15 @@ def run(quick: bool) -> dict:
     # Nearest vertices: 100k queries against 20k vertices (tree build included on both sides).
     queries = rng.uniform(-0.1, 0.1, size=(100_000, 3))
     t_ours, (i_o, d_o) = best_of(lambda: geom.nearest_vertices(queries, pts), repeats)
-    t_ref, (d_r, i_r) = best_of(lambda: cKDTree(pts).query(queries, k=1, workers=threads), repeats)
-    res.update(nearest_s=t_ours, scipy_nearest_s=t_ref, nearest_speedup=t_ref / t_ours)
+    t_ref, (d_r, i_r) = best_of(lambda: cKDTree(pts).query(queries, k=1), repeats)
+    t_ref_mt, _ = best_of(lambda: cKDTree(pts).query(queries, k=1, workers=threads), repeats)
+    res.update(
+        nearest_s=t_ours,
+        scipy_nearest_s=t_ref,
+        scipy_nearest_same_threads_s=t_ref_mt,
+        nearest_speedup=t_ref / t_ours,
+        nearest_speedup_same_threads=t_ref_mt / t_ours,
+    )
     diffs["nearest"] = float(np.abs(d_o - d_r).max())
     res["nearest_index_mismatches"] = int(np.sum(i_o != i_r))
 
