@@ -37,6 +37,27 @@ def best_of(fn, repeats):
     return best, out
 
 
+def versus_scipy(res, name, ours, peer, threads, repeats, peer_repeats=None):
+    """Times ``ours()`` and ``peer(workers)`` with scipy's default single worker and with
+    ``threads`` workers; records ``<name>_s``, ``scipy_<name>_s``,
+    ``scipy_<name>_same_threads_s``, ``<name>_speedup`` and ``<name>_speedup_same_threads``.
+    Returns our result and both peer results."""
+    peer_repeats = peer_repeats or repeats
+    t_ours, out = best_of(ours, repeats)
+    t_ref, ref = best_of(lambda: peer(1), peer_repeats)
+    t_ref_mt, ref_mt = best_of(lambda: peer(threads), peer_repeats)
+    res.update(
+        {
+            f"{name}_s": t_ours,
+            f"scipy_{name}_s": t_ref,
+            f"scipy_{name}_same_threads_s": t_ref_mt,
+            f"{name}_speedup": t_ref / t_ours,
+            f"{name}_speedup_same_threads": t_ref_mt / t_ours,
+        }
+    )
+    return out, ref, ref_mt
+
+
 def random_poses(rng, n, trans_scale=0.1):
     T = np.tile(np.eye(4), (n, 1, 1))
     T[:, :3, :3] = Rotation.random(n, random_state=rng.integers(2**31)).as_matrix()
@@ -136,17 +157,16 @@ def run(quick: bool) -> dict:
     pts = model_points(rng, nv)
     T_gt = random_poses(rng, frames)
     T_pred = perturb(rng, T_gt)
-    t_ours, ours = best_of(lambda: geom.add_s(T_pred, T_gt, pts), repeats)
-    t_ref, ref = best_of(lambda: scipy_add_s(T_pred, T_gt, pts, 1), 1 if quick else 2)
-    t_ref_mt, ref_mt = best_of(lambda: scipy_add_s(T_pred, T_gt, pts, threads), 1)
-    res.update(
-        add_s_s=t_ours,
-        scipy_add_s_s=t_ref,
-        scipy_add_s_same_threads_s=t_ref_mt,
-        add_s_speedup=t_ref / t_ours,
-        add_s_speedup_same_threads=t_ref_mt / t_ours,
-        add_s_mean_error_m=float(ours.mean()),
+    ours, ref, ref_mt = versus_scipy(
+        res,
+        "add_s",
+        lambda: geom.add_s(T_pred, T_gt, pts),
+        lambda workers: scipy_add_s(T_pred, T_gt, pts, workers),
+        threads,
+        repeats,
+        peer_repeats=1,
     )
+    res["add_s_mean_error_m"] = float(ours.mean())
     diffs["add_s"] = float(max(np.abs(ours - ref).max(), np.abs(ours - ref_mt).max()))
 
     # Contact pairs: 300 frames, 18 keypoints, 2 objects of 20k vertices.
@@ -160,21 +180,15 @@ def run(quick: bool) -> dict:
         keypoints[:, j] = np.einsum("tij,tj->ti", poses[:, o, :3, :3], local) + poses[:, o, :3, 3]
     keypoints += rng.normal(scale=0.03, size=keypoints.shape)
     thresholds = np.array([0.03] * 5 + [0.05] * 4 + [0.03] * 5 + [0.05] * 4)
-    t_ours, cp = best_of(lambda: geom.contact_pairs(keypoints, objects, poses, thresholds), repeats)
-    t_ref, ref = best_of(
-        lambda: scipy_contact_pairs(keypoints, objects, poses, thresholds, 1), repeats
+    cp, ref, _ = versus_scipy(
+        res,
+        "contact_pairs",
+        lambda: geom.contact_pairs(keypoints, objects, poses, thresholds),
+        lambda workers: scipy_contact_pairs(keypoints, objects, poses, thresholds, workers),
+        threads,
+        repeats,
     )
-    t_ref_mt, _ = best_of(
-        lambda: scipy_contact_pairs(keypoints, objects, poses, thresholds, threads), repeats
-    )
-    res.update(
-        contact_pairs_s=t_ours,
-        scipy_contact_pairs_s=t_ref,
-        scipy_contact_pairs_same_threads_s=t_ref_mt,
-        contact_pairs_speedup=t_ref / t_ours,
-        contact_pairs_speedup_same_threads=t_ref_mt / t_ours,
-        contact_pairs_found=len(cp),
-    )
+    res["contact_pairs_found"] = len(cp)
     keys = [cp.frame, cp.keypoint, cp.object]
     same = len(cp) == len(ref[0]) and all(
         np.array_equal(a, b) for a, b in zip(keys, ref[:3], strict=True)
@@ -183,15 +197,13 @@ def run(quick: bool) -> dict:
 
     # Nearest vertices: 100k queries against 20k vertices (tree build included on both sides).
     queries = rng.uniform(-0.1, 0.1, size=(100_000, 3))
-    t_ours, (i_o, d_o) = best_of(lambda: geom.nearest_vertices(queries, pts), repeats)
-    t_ref, (d_r, i_r) = best_of(lambda: cKDTree(pts).query(queries, k=1), repeats)
-    t_ref_mt, _ = best_of(lambda: cKDTree(pts).query(queries, k=1, workers=threads), repeats)
-    res.update(
-        nearest_s=t_ours,
-        scipy_nearest_s=t_ref,
-        scipy_nearest_same_threads_s=t_ref_mt,
-        nearest_speedup=t_ref / t_ours,
-        nearest_speedup_same_threads=t_ref_mt / t_ours,
+    (i_o, d_o), (d_r, i_r), _ = versus_scipy(
+        res,
+        "nearest",
+        lambda: geom.nearest_vertices(queries, pts),
+        lambda workers: cKDTree(pts).query(queries, k=1, workers=workers),
+        threads,
+        repeats,
     )
     diffs["nearest"] = float(np.abs(d_o - d_r).max())
     res["nearest_index_mismatches"] = int(np.sum(i_o != i_r))

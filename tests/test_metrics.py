@@ -4,8 +4,6 @@ hand-computed values."""
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 import trimesh
@@ -18,46 +16,17 @@ from scipy.spatial.transform import Rotation
 from dexman import DexmanError, geom
 from dexman.errors import InvalidInputError
 
+from conftest import load_ycb, pose, ycb_centered
+from conftest import random_rotation as rot
+from conftest import ref_silhouette as conftest_silhouette
+from conftest import transform as apply
+
 # Camera of the image-based metrics: 160×120, fx = fy = 500, principal point at the centre.
 H, W = 120, 160
 K = np.array([[500.0, 0.0, 79.5], [0.0, 500.0, 59.5], [0.0, 0.0, 1.0]])
 
 
 # --------------------------------------------------------------------------- helpers
-
-
-def ycb_dir() -> Path:
-    return Path(__file__).resolve().parents[2] / "shared" / "assets" / "ycb"
-
-
-def load_ycb(name: str = "005_tomato_soup_can") -> trimesh.Trimesh:
-    """A YCB mesh, unprocessed (seam vertices stay duplicated); skips when absent."""
-    path = ycb_dir() / f"{name}_textured.obj"
-    if not path.is_file():
-        pytest.skip(f"YCB mesh {path} not present")
-    return trimesh.load(path, force="mesh", process=False)
-
-
-def ycb_centered(name: str = "005_tomato_soup_can") -> tuple[np.ndarray, np.ndarray]:
-    """Vertices (centred on their bounding box) and faces of a YCB mesh."""
-    mesh = load_ycb(name)
-    v = np.asarray(mesh.vertices, dtype=np.float64)
-    return v - 0.5 * (v.min(0) + v.max(0)), np.asarray(mesh.faces, dtype=np.int64)
-
-
-def rot(rng: np.random.Generator) -> np.ndarray:
-    q, r = np.linalg.qr(rng.normal(size=(3, 3)))
-    q = q * np.sign(np.diag(r))
-    if np.linalg.det(q) < 0:
-        q[:, 0] = -q[:, 0]
-    return q
-
-
-def pose(R: np.ndarray, t) -> np.ndarray:
-    T = np.eye(4)
-    T[:3, :3] = R
-    T[:3, 3] = t
-    return T
 
 
 def random_poses(rng: np.random.Generator, n: int, scale: float = 0.3) -> np.ndarray:
@@ -67,10 +36,6 @@ def random_poses(rng: np.random.Generator, n: int, scale: float = 0.3) -> np.nda
 def small_rot(rng: np.random.Generator, angle: float) -> np.ndarray:
     axis = rng.normal(size=3)
     return Rotation.from_rotvec(axis / np.linalg.norm(axis) * angle).as_matrix()
-
-
-def apply(T: np.ndarray, x: np.ndarray) -> np.ndarray:
-    return x @ T[:3, :3].T + T[:3, 3]
 
 
 def ref_align(T_pred: np.ndarray, T_gt: np.ndarray) -> np.ndarray:
@@ -130,20 +95,7 @@ def ref_temporal(T_pred, T_gt):
 
 
 def ref_silhouette(verts, T, height=H, width=W):
-    c = apply(T, verts)
-    c = c[c[:, 2] > 0]
-    q = c @ K.T
-    uv = q[:, :2] / q[:, 2:]
-    uv = np.sign(uv) * np.floor(np.abs(uv) + 0.5)  # round half away from zero
-    ok = (uv[:, 0] >= 0) & (uv[:, 0] < width) & (uv[:, 1] >= 0) & (uv[:, 1] < height)
-    hit = np.zeros((height, width), bool)
-    hit[uv[ok, 1].astype(int), uv[ok, 0].astype(int)] = True
-    out = hit.copy()
-    out[:, :-1] |= hit[:, 1:]
-    out[:, 1:] |= hit[:, :-1]
-    out[:-1, :] |= hit[1:, :]
-    out[1:, :] |= hit[:-1, :]
-    return out
+    return conftest_silhouette(verts, T, K, height, width)
 
 
 def ref_iou(a, b):

@@ -4,8 +4,6 @@ values."""
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 import trimesh
@@ -15,44 +13,15 @@ from trimesh.ray.ray_triangle import RayMeshIntersector
 from dexman import DexmanError, geom
 from dexman.errors import DegenerateGeometryError, InvalidInputError
 
-YCB_NAMES = ("003_cracker_box", "005_tomato_soup_can", "006_mustard_bottle")
+from conftest import YCB_NAMES, pose, ref_silhouette
+from conftest import random_rotation as rot
+from conftest import transform as apply
+from conftest import ycb_centered as load_ycb
+
 ZNEAR = 1e-3
 
 
 # --------------------------------------------------------------------------- helpers
-
-
-def ycb_dir() -> Path:
-    return Path(__file__).resolve().parents[2] / "shared" / "assets" / "ycb"
-
-
-def load_ycb(name: str) -> tuple[np.ndarray, np.ndarray]:
-    """Vertices (centred on their bounding box) and faces of a YCB mesh; skips when absent."""
-    path = ycb_dir() / f"{name}_textured.obj"
-    if not path.is_file():
-        pytest.skip(f"YCB mesh {path} not present")
-    mesh = trimesh.load(path, force="mesh", process=False)
-    v = np.asarray(mesh.vertices, dtype=np.float64)
-    return v - 0.5 * (v.min(0) + v.max(0)), np.asarray(mesh.faces, dtype=np.int64)
-
-
-def pose(R: np.ndarray, t) -> np.ndarray:
-    T = np.eye(4)
-    T[:3, :3] = R
-    T[:3, 3] = t
-    return T
-
-
-def rot(rng: np.random.Generator) -> np.ndarray:
-    q, r = np.linalg.qr(rng.normal(size=(3, 3)))
-    q = q * np.sign(np.diag(r))
-    if np.linalg.det(q) < 0:
-        q[:, 0] = -q[:, 0]
-    return q
-
-
-def apply(T: np.ndarray, x: np.ndarray) -> np.ndarray:
-    return x @ T[:3, :3].T + T[:3, 3]
 
 
 def intrinsics(f, cx, cy, fy=None, skew=0.0) -> np.ndarray:
@@ -75,23 +44,6 @@ def ray_cast(verts, faces, T, K, height, width, znear=0.0):
     np.minimum.at(depth, ray, loc[:, 2])
     mask = np.isfinite(depth)
     return np.where(mask, depth, 0.0).reshape(height, width), mask.reshape(height, width)
-
-
-def ref_silhouette(verts, T, K, height, width):
-    c = apply(T, verts)
-    c = c[c[:, 2] > 0]
-    q = c @ K.T
-    uv = q[:, :2] / q[:, 2:]
-    uv = np.sign(uv) * np.floor(np.abs(uv) + 0.5)  # round half away from zero
-    ok = (uv[:, 0] >= 0) & (uv[:, 0] < width) & (uv[:, 1] >= 0) & (uv[:, 1] < height)
-    hit = np.zeros((height, width), bool)
-    hit[uv[ok, 1].astype(int), uv[ok, 0].astype(int)] = True
-    out = hit.copy()
-    out[:, :-1] |= hit[:, 1:]
-    out[:, 1:] |= hit[:, :-1]
-    out[:-1, :] |= hit[1:, :]
-    out[1:, :] |= hit[:-1, :]
-    return out
 
 
 def square(half=0.1):

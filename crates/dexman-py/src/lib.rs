@@ -661,31 +661,36 @@ fn get_num_threads() -> usize {
 #[pymodule]
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
-    m.add_function(wrap_pyfunction!(nearest_vertices, m)?)?;
-    m.add_function(wrap_pyfunction!(closest_points_on_mesh, m)?)?;
-    m.add_function(wrap_pyfunction!(contact_pairs, m)?)?;
-    m.add_function(wrap_pyfunction!(kabsch, m)?)?;
-    m.add_function(wrap_pyfunction!(umeyama, m)?)?;
-    m.add_function(wrap_pyfunction!(kabsch_ransac, m)?)?;
-    m.add_function(wrap_pyfunction!(register_batch, m)?)?;
-    m.add_function(wrap_pyfunction!(fit_plane, m)?)?;
-    m.add_function(wrap_pyfunction!(fit_plane_ransac, m)?)?;
-    m.add_function(wrap_pyfunction!(icp, m)?)?;
-    m.add_function(wrap_pyfunction!(estimate_normals, m)?)?;
-    m.add_function(wrap_pyfunction!(rasterize, m)?)?;
-    m.add_function(wrap_pyfunction!(silhouette, m)?)?;
-    m.add_function(wrap_pyfunction!(align_first_frame, m)?)?;
-    m.add_function(wrap_pyfunction!(add_s, m)?)?;
-    m.add_function(wrap_pyfunction!(add, m)?)?;
-    m.add_function(wrap_pyfunction!(auc, m)?)?;
-    m.add_function(wrap_pyfunction!(vsd, m)?)?;
-    m.add_function(wrap_pyfunction!(mask_iou, m)?)?;
-    m.add_function(wrap_pyfunction!(failure_rate, m)?)?;
-    m.add_function(wrap_pyfunction!(temporal_stability, m)?)?;
-    m.add_function(wrap_pyfunction!(affine_align, m)?)?;
-    m.add_function(wrap_pyfunction!(unproject_depth, m)?)?;
-    m.add_function(wrap_pyfunction!(hand_width_scale, m)?)?;
-    m.add_function(wrap_pyfunction!(set_num_threads, m)?)?;
-    m.add_function(wrap_pyfunction!(get_num_threads, m)?)?;
+    macro_rules! add_functions {
+        ($($f:ident),* $(,)?) => { $(m.add_function(wrap_pyfunction!($f, m)?)?;)* };
+    }
+    add_functions!(
+        nearest_vertices,
+        closest_points_on_mesh,
+        contact_pairs,
+        kabsch,
+        umeyama,
+        kabsch_ransac,
+        register_batch,
+        fit_plane,
+        fit_plane_ransac,
+        icp,
+        estimate_normals,
+        rasterize,
+        silhouette,
+        align_first_frame,
+        add_s,
+        add,
+        auc,
+        vsd,
+        mask_iou,
+        failure_rate,
+        temporal_stability,
+        affine_align,
+        unproject_depth,
+        hand_width_scale,
+        set_num_threads,
+        get_num_threads,
+    );
     Ok(())
 }

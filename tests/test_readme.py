@@ -1,0 +1,23 @@
+"""The README's Python example runs as written."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+README = Path(__file__).resolve().parents[1] / "README.md"
+
+
+def test_readme_python_example_runs(capsys):
+    blocks = re.findall(r"```python\n(.*?)```", README.read_text(), flags=re.S)
+    assert blocks, "the README has no Python example"
+    for code in blocks:
+        exec(compile(code, str(README), "exec"), {})
+    out = capsys.readouterr().out
+    assert out.strip().splitlines()[-1] == "1.0"  # the example's AUC of a perfect trajectory
+
+
+def test_readme_starts_with_the_two_commands():
+    text = README.read_text()
+    first = re.search(r"```sh\n(.*?)```", text, flags=re.S).group(1).splitlines()
+    assert [line.split()[:2] for line in first] == [["make", "demo"], ["make", "test"]]
