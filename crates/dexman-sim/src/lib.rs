@@ -1,4 +1,13 @@
-//! Simulation core of dexman (robot model, kinematics, rapier worlds, batched rollouts).
+//! Simulation core of dexman: the robot model read from MJCF, batched forward kinematics and
+//! Jacobians, and inverse kinematics. Pure Rust (no Python); errors are [`SimError`].
 //!
-//! The crate is laid out now so the workspace has its final shape; its stages arrive with the
-//! robot-model and simulation-backend work. It depends on `dexman-geom` only, never on pyo3.
+//! Conventions: metres and radians; quaternions `(w, x, y, z)`; a joint vector `q` holds one
+//! value per hinge/slide joint in the order of the description.
+
+pub mod error;
+pub mod ik;
+pub mod kinematics;
+pub mod mjcf;
+
+pub use error::{Result, SimError};
+pub use kinematics::Model;
