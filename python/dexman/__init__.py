@@ -1,17 +1,19 @@
 """dexman: bimanual dexterous robot skills from human demonstrations.
 
-The geometry tools are in :mod:`dexman.geom`; errors in :mod:`dexman.errors`.
+The geometry tools are in :mod:`dexman.geom`, the robot model and its kinematics in
+:mod:`dexman.robot`, errors in :mod:`dexman.errors`.
 """
 
 from __future__ import annotations
 
-from dexman import geom
+from dexman import geom, robot
 from dexman._core import __version__
 from dexman.errors import (
     ConvergenceError,
     DegenerateGeometryError,
     DexmanError,
     InvalidInputError,
+    RobotModelError,
 )
 
 __all__ = [
@@ -19,6 +21,8 @@ __all__ = [
     "DegenerateGeometryError",
     "DexmanError",
     "InvalidInputError",
+    "RobotModelError",
     "__version__",
     "geom",
+    "robot",
 ]

@@ -12,6 +12,7 @@ __all__ = [
     "DegenerateGeometryError",
     "DexmanError",
     "InvalidInputError",
+    "RobotModelError",
 ]
 
 
@@ -36,3 +37,7 @@ class DegenerateGeometryError(InvalidInputError):
 
 class ConvergenceError(DexmanError, RuntimeError):
     """An iterative method had nothing to work with (e.g. ICP found no correspondences)."""
+
+
+class RobotModelError(DexmanError, ValueError):
+    """A robot description (MJCF) could not be read; the message names the file and element."""

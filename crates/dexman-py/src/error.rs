@@ -45,7 +45,20 @@ pub fn geom(e: GeomError) -> PyErr {
     })
 }
 
-/// `Result<T, GeomError>` → `PyResult<T>`.
+/// Maps a simulation-core error onto the `DexmanError` hierarchy.
+pub fn sim(e: dexman_sim::SimError) -> PyErr {
+    let msg = e.to_string();
+    Python::attach(|py| match e {
+        dexman_sim::SimError::Invalid { .. } => {
+            raise(py, "InvalidInputError", msg, PyValueError::new_err)
+        }
+        dexman_sim::SimError::Model { .. } => {
+            raise(py, "RobotModelError", msg, PyValueError::new_err)
+        }
+    })
+}
+
+/// `Result<T, GeomError>` / `Result<T, SimError>` → `PyResult<T>`.
 pub trait IntoPy<T> {
     fn py_err(self) -> PyResult<T>;
 }
@@ -53,5 +66,11 @@ pub trait IntoPy<T> {
 impl<T> IntoPy<T> for Result<T, GeomError> {
     fn py_err(self) -> PyResult<T> {
         self.map_err(geom)
+    }
+}
+
+impl<T> IntoPy<T> for Result<T, dexman_sim::SimError> {
+    fn py_err(self) -> PyResult<T> {
+        self.map_err(sim)
     }
 }

@@ -9,6 +9,7 @@
 
 mod conv;
 mod error;
+mod robot;
 
 use conv::*;
 use dexman_geom as g;
@@ -661,6 +662,7 @@ fn get_num_threads() -> usize {
 #[pymodule]
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
+    m.add_class::<robot::RobotModel>()?;
     macro_rules! add_functions {
         ($($f:ident),* $(,)?) => { $(m.add_function(wrap_pyfunction!($f, m)?)?;)* };
     }

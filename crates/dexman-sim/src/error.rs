@@ -24,8 +24,12 @@ impl From<dexman_geom::GeomError> for SimError {
     fn from(e: dexman_geom::GeomError) -> Self {
         match e {
             dexman_geom::GeomError::Invalid { arg, reason }
-            | dexman_geom::GeomError::Degenerate { arg, reason } => SimError::Invalid { arg, reason },
-            dexman_geom::GeomError::NoConvergence { what, reason } => SimError::Invalid { arg: what, reason },
+            | dexman_geom::GeomError::Degenerate { arg, reason } => {
+                SimError::Invalid { arg, reason }
+            }
+            dexman_geom::GeomError::NoConvergence { what, reason } => {
+                SimError::Invalid { arg: what, reason }
+            }
         }
     }
 }

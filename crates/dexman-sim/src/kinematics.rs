@@ -92,7 +92,10 @@ impl Model {
 
     /// `(lower, upper)` per joint; unlimited joints get `(-inf, inf)`.
     pub fn limits(&self) -> Vec<(f64, f64)> {
-        self.joints.iter().map(|j| j.range.unwrap_or((f64::NEG_INFINITY, f64::INFINITY))).collect()
+        self.joints
+            .iter()
+            .map(|j| j.range.unwrap_or((f64::NEG_INFINITY, f64::INFINITY)))
+            .collect()
     }
 
     pub fn site_index(&self, name: &str) -> Result<usize> {
@@ -118,10 +121,17 @@ impl Model {
     pub fn check_q(&self, arg: &str, q: &[f64]) -> Result<usize> {
         let n = self.dof();
         if n == 0 {
-            return if q.is_empty() { Ok(0) } else { Err(invalid(arg, "the robot has no joints")) };
+            return if q.is_empty() {
+                Ok(0)
+            } else {
+                Err(invalid(arg, "the robot has no joints"))
+            };
         }
         if !q.len().is_multiple_of(n) {
-            return Err(invalid(arg, format!("expected shape (N, {n}), got {} values", q.len())));
+            return Err(invalid(
+                arg,
+                format!("expected shape (N, {n}), got {} values", q.len()),
+            ));
         }
         dexman_geom::types::check_finite(arg, q)?;
         Ok(q.len() / n)
@@ -145,7 +155,8 @@ impl Model {
                 let anchor_w = t + r * j.anchor;
                 match j.kind {
                     JointKind::Hinge => {
-                        r *= Rotation3::from_axis_angle(&Unit::new_unchecked(j.axis), q[ji]).into_inner();
+                        r *= Rotation3::from_axis_angle(&Unit::new_unchecked(j.axis), q[ji])
+                            .into_inner();
                         t = anchor_w - r * j.anchor;
                     }
                     JointKind::Slide => t += axis_w * q[ji],
@@ -155,14 +166,21 @@ impl Model {
             }
             bodies.push(rigid(r, t));
         }
-        Frames { bodies, joint_axis, joint_anchor }
+        Frames {
+            bodies,
+            joint_axis,
+            joint_anchor,
+        }
     }
 
     /// World frame of site `s` given the body frames.
     pub fn site_frame(&self, frames: &Frames, s: usize) -> Rigid {
         let site = &self.sites[s];
         let b = &frames.bodies[site.body];
-        rigid(b.r * site.rot.to_rotation_matrix().into_inner(), b.t + b.r * site.pos)
+        rigid(
+            b.r * site.rot.to_rotation_matrix().into_inner(),
+            b.t + b.r * site.pos,
+        )
     }
 
     /// Geometric Jacobian `(6, dof)` row-major of the point `p` (world) fixed to `body`:
@@ -190,7 +208,11 @@ impl Model {
         let n = self.check_q("q", q)?;
         let d = self.dof();
         let per = parallel::map_range(n, 64, |i| {
-            self.frames(&q[i * d..(i + 1) * d]).bodies.iter().map(Rigid::to_row_major).collect::<Vec<_>>()
+            self.frames(&q[i * d..(i + 1) * d])
+                .bodies
+                .iter()
+                .map(Rigid::to_row_major)
+                .collect::<Vec<_>>()
         });
         Ok(per.into_iter().flatten().collect())
     }
@@ -202,7 +224,10 @@ impl Model {
         let d = self.dof();
         let per = parallel::map_range(n, 64, |i| {
             let f = self.frames(&q[i * d..(i + 1) * d]);
-            sites.iter().map(|&s| self.site_frame(&f, s).to_row_major()).collect::<Vec<_>>()
+            sites
+                .iter()
+                .map(|&s| self.site_frame(&f, s).to_row_major())
+                .collect::<Vec<_>>()
         });
         Ok(per.into_iter().flatten().collect())
     }
@@ -226,7 +251,13 @@ impl Model {
 
     fn check_sites(&self, sites: &[usize]) -> Result<()> {
         match sites.iter().find(|&&s| s >= self.sites.len()) {
-            Some(s) => Err(invalid("sites", format!("site index {s} out of range (the robot has {})", self.sites.len()))),
+            Some(s) => Err(invalid(
+                "sites",
+                format!(
+                    "site index {s} out of range (the robot has {})",
+                    self.sites.len()
+                ),
+            )),
             None => Ok(()),
         }
     }
@@ -253,7 +284,10 @@ mod tests {
         assert_eq!(m.dof(), 3);
         assert_eq!(m.joints[0].axis, Vector3::z());
         let (lo, hi) = m.joints[0].range.unwrap();
-        assert!((lo + std::f64::consts::FRAC_PI_2).abs() < 1e-12 && (hi - std::f64::consts::FRAC_PI_2).abs() < 1e-12);
+        assert!(
+            (lo + std::f64::consts::FRAC_PI_2).abs() < 1e-12
+                && (hi - std::f64::consts::FRAC_PI_2).abs() < 1e-12
+        );
         assert_eq!(m.joints[1].axis, Vector3::y());
         assert!(m.joints[1].range.is_none());
         assert_eq!(m.site_joints(0), &[0, 1]);
@@ -288,10 +322,19 @@ mod tests {
             let dp = (fp.bodies[3].t - f.bodies[3].t) / h;
             // The skew part of ΔR is sin(θ)·axis: accurate for tiny θ, unlike acos of the trace.
             let d = fp.bodies[3].r * f.bodies[3].r.transpose();
-            let dr = Vector3::new(d[(2, 1)] - d[(1, 2)], d[(0, 2)] - d[(2, 0)], d[(1, 0)] - d[(0, 1)]) / (2.0 * h);
+            let dr = Vector3::new(
+                d[(2, 1)] - d[(1, 2)],
+                d[(0, 2)] - d[(2, 0)],
+                d[(1, 0)] - d[(0, 1)],
+            ) / (2.0 * h);
             for k in 0..3 {
                 assert!((jac[k * 3 + j] - dp[k]).abs() < 1e-6);
-                assert!((jac[(3 + k) * 3 + j] - dr[k]).abs() < 1e-6, "j{j} k{k} {} vs {}", jac[(3 + k) * 3 + j], dr[k]);
+                assert!(
+                    (jac[(3 + k) * 3 + j] - dr[k]).abs() < 1e-6,
+                    "j{j} k{k} {} vs {}",
+                    jac[(3 + k) * 3 + j],
+                    dr[k]
+                );
             }
         }
     }
@@ -307,7 +350,13 @@ mod tests {
             "<mujoco><worldbody/></mujoco>",
             "<mujoco><worldbody><body><frame/></body></worldbody></mujoco>",
         ] {
-            assert!(matches!(crate::mjcf::parse(bad, "x.xml"), Err(crate::SimError::Model { .. })), "{bad}");
+            assert!(
+                matches!(
+                    crate::mjcf::parse(bad, "x.xml"),
+                    Err(crate::SimError::Model { .. })
+                ),
+                "{bad}"
+            );
         }
         // A free joint on a root body is the scene's to place.
         let m = crate::mjcf::parse("<mujoco><worldbody><body><freejoint/><body><joint/></body></body></worldbody></mujoco>", "x.xml").unwrap();

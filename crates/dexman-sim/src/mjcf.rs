@@ -32,7 +32,10 @@ fn floats(ctx: &Ctx, what: &str, s: &str, n: usize) -> Result<Vec<f64>> {
     let v: std::result::Result<Vec<f64>, _> = s.split_whitespace().map(str::parse::<f64>).collect();
     match v {
         Ok(v) if v.len() == n && v.iter().all(|x| x.is_finite()) => Ok(v),
-        _ => Err(err(ctx.path, format!("{what}=\"{s}\": expected {n} finite numbers"))),
+        _ => Err(err(
+            ctx.path,
+            format!("{what}=\"{s}\": expected {n} finite numbers"),
+        )),
     }
 }
 
@@ -86,7 +89,10 @@ impl Ctx<'_> {
             if axis.norm() == 0.0 {
                 return Err(err(self.path, format!("{what}: axisangle axis is zero")));
             }
-            return Ok(UnitQuaternion::from_axis_angle(&Unit::new_normalize(axis), self.angle(v[3])));
+            return Ok(UnitQuaternion::from_axis_angle(
+                &Unit::new_normalize(axis),
+                self.angle(v[3]),
+            ));
         }
         if let Some(s) = a.get("euler") {
             let v = floats(self, &format!("{what} euler"), s, 3)?;
@@ -113,7 +119,9 @@ impl Ctx<'_> {
                 return Err(err(self.path, format!("{what}: xyaxes are degenerate")));
             }
             let m = Matrix3::from_columns(&[x.normalize(), y.normalize(), z.normalize()]);
-            return Ok(UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(m)));
+            return Ok(UnitQuaternion::from_rotation_matrix(
+                &Rotation3::from_matrix_unchecked(m),
+            ));
         }
         if let Some(s) = a.get("zaxis") {
             let z = vec3(self, &format!("{what} zaxis"), s)?;
@@ -121,15 +129,20 @@ impl Ctx<'_> {
                 return Err(err(self.path, format!("{what}: zaxis is zero")));
             }
             // The minimal rotation taking +z onto the given axis, as MuJoCo defines it.
-            return Ok(UnitQuaternion::rotation_between(&Vector3::z(), &z.normalize())
-                .unwrap_or_else(|| UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI)));
+            return Ok(
+                UnitQuaternion::rotation_between(&Vector3::z(), &z.normalize()).unwrap_or_else(
+                    || UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI),
+                ),
+            );
         }
         Ok(UnitQuaternion::identity())
     }
 }
 
 fn attrs(node: roxmltree::Node) -> Attrs {
-    node.attributes().map(|a| (a.name().to_string(), a.value().to_string())).collect()
+    node.attributes()
+        .map(|a| (a.name().to_string(), a.value().to_string()))
+        .collect()
 }
 
 fn read_defaults(ctx: &mut Ctx, node: roxmltree::Node, parent: Option<String>) -> Result<()> {
@@ -148,7 +161,10 @@ fn read_defaults(ctx: &mut Ctx, node: roxmltree::Node, parent: Option<String>) -
         }
     }
     ctx.classes.insert(name.clone(), (parent, joint, site));
-    for child in node.children().filter(|c| c.is_element() && c.tag_name().name() == "default") {
+    for child in node
+        .children()
+        .filter(|c| c.is_element() && c.tag_name().name() == "default")
+    {
         read_defaults(ctx, child, Some(name.clone()))?;
     }
     Ok(())
@@ -162,24 +178,50 @@ fn read_body(
     model: &mut Model,
 ) -> Result<()> {
     let a = attrs(node);
-    let name = a.get("name").cloned().unwrap_or_else(|| format!("body{}", model.bodies.len()));
+    let name = a
+        .get("name")
+        .cloned()
+        .unwrap_or_else(|| format!("body{}", model.bodies.len()));
     let pos = match a.get("pos") {
         Some(p) => vec3(ctx, &format!("body {name} pos"), p)?,
         None => Vector3::zeros(),
     };
     let rot = ctx.orientation(&format!("body {name}"), &a)?;
-    let childclass = a.get("childclass").map(String::as_str).unwrap_or(childclass);
+    let childclass = a
+        .get("childclass")
+        .map(String::as_str)
+        .unwrap_or(childclass);
     let index = model.bodies.len();
-    model.bodies.push(Body { name: name.clone(), parent, pos, rot, joints: Vec::new() });
+    model.bodies.push(Body {
+        name: name.clone(),
+        parent,
+        pos,
+        rot,
+        joints: Vec::new(),
+    });
     for child in node.children().filter(|c| c.is_element()) {
         let tag = child.tag_name().name();
         match tag {
             "joint" | "freejoint" => {
                 let own = attrs(child);
-                let class = own.get("class").cloned().unwrap_or_else(|| childclass.to_string());
-                let j = if tag == "freejoint" { own } else { ctx.resolve("joint", &class, own)? };
-                let kind = if tag == "freejoint" { "free" } else { j.get("type").map(String::as_str).unwrap_or("hinge") };
-                let jname = j.get("name").cloned().unwrap_or_else(|| format!("joint{}", model.joints.len()));
+                let class = own
+                    .get("class")
+                    .cloned()
+                    .unwrap_or_else(|| childclass.to_string());
+                let j = if tag == "freejoint" {
+                    own
+                } else {
+                    ctx.resolve("joint", &class, own)?
+                };
+                let kind = if tag == "freejoint" {
+                    "free"
+                } else {
+                    j.get("type").map(String::as_str).unwrap_or("hinge")
+                };
+                let jname = j
+                    .get("name")
+                    .cloned()
+                    .unwrap_or_else(|| format!("joint{}", model.joints.len()));
                 match kind {
                     "free" if parent.is_none() => continue,
                     "hinge" | "slide" => {}
@@ -200,7 +242,10 @@ fn read_body(
                 };
                 if let Some(r) = j.get("ref") {
                     if floats(ctx, &format!("joint {jname} ref"), r, 1)?[0] != 0.0 {
-                        return Err(err(ctx.path, format!("joint {jname}: a non-zero ref is not supported")));
+                        return Err(err(
+                            ctx.path,
+                            format!("joint {jname}: a non-zero ref is not supported"),
+                        ));
                     }
                 }
                 let limited = match j.get("limited").map(String::as_str) {
@@ -211,20 +256,39 @@ fn read_body(
                 let range = match (limited, j.get("range")) {
                     (true, Some(s)) => {
                         let r = floats(ctx, &format!("joint {jname} range"), s, 2)?;
-                        let (lo, hi) = if kind == "hinge" { (ctx.angle(r[0]), ctx.angle(r[1])) } else { (r[0], r[1]) };
+                        let (lo, hi) = if kind == "hinge" {
+                            (ctx.angle(r[0]), ctx.angle(r[1]))
+                        } else {
+                            (r[0], r[1])
+                        };
                         if lo > hi {
-                            return Err(err(ctx.path, format!("joint {jname}: range lower bound {} above upper {}", r[0], r[1])));
+                            return Err(err(
+                                ctx.path,
+                                format!(
+                                    "joint {jname}: range lower bound {} above upper {}",
+                                    r[0], r[1]
+                                ),
+                            ));
                         }
                         Some((lo, hi))
                     }
-                    (true, None) => return Err(err(ctx.path, format!("joint {jname}: limited without a range"))),
+                    (true, None) => {
+                        return Err(err(
+                            ctx.path,
+                            format!("joint {jname}: limited without a range"),
+                        ))
+                    }
                     _ => None,
                 };
                 model.bodies[index].joints.push(model.joints.len());
                 model.joints.push(Joint {
                     name: jname,
                     body: index,
-                    kind: if kind == "hinge" { JointKind::Hinge } else { JointKind::Slide },
+                    kind: if kind == "hinge" {
+                        JointKind::Hinge
+                    } else {
+                        JointKind::Slide
+                    },
                     axis: axis.normalize(),
                     anchor,
                     range,
@@ -232,19 +296,33 @@ fn read_body(
             }
             "site" => {
                 let own = attrs(child);
-                let class = own.get("class").cloned().unwrap_or_else(|| childclass.to_string());
+                let class = own
+                    .get("class")
+                    .cloned()
+                    .unwrap_or_else(|| childclass.to_string());
                 let s = ctx.resolve("site", &class, own)?;
-                let sname = s.get("name").cloned().unwrap_or_else(|| format!("site{}", model.sites.len()));
+                let sname = s
+                    .get("name")
+                    .cloned()
+                    .unwrap_or_else(|| format!("site{}", model.sites.len()));
                 let pos = match s.get("pos") {
                     Some(p) => vec3(ctx, &format!("site {sname} pos"), p)?,
                     None => Vector3::zeros(),
                 };
                 let rot = ctx.orientation(&format!("site {sname}"), &s)?;
-                model.sites.push(Site { name: sname, body: index, pos, rot });
+                model.sites.push(Site {
+                    name: sname,
+                    body: index,
+                    pos,
+                    rot,
+                });
             }
             "body" => read_body(ctx, child, Some(index), childclass, model)?,
             "frame" | "replicate" | "attach" | "include" => {
-                return Err(err(ctx.path, format!("<{tag}> inside body {name} is not supported")));
+                return Err(err(
+                    ctx.path,
+                    format!("<{tag}> inside body {name} is not supported"),
+                ));
             }
             _ => {}
         }
@@ -254,10 +332,17 @@ fn read_body(
 
 /// Reads an MJCF document (`path` names it in errors).
 pub fn parse(text: &str, path: &str) -> Result<Model> {
-    let doc = roxmltree::Document::parse(text).map_err(|e| err(path, format!("not valid XML: {e}")))?;
+    let doc =
+        roxmltree::Document::parse(text).map_err(|e| err(path, format!("not valid XML: {e}")))?;
     let root = doc.root_element();
     if root.tag_name().name() != "mujoco" {
-        return Err(err(path, format!("the root element is <{}>, not <mujoco>", root.tag_name().name())));
+        return Err(err(
+            path,
+            format!(
+                "the root element is <{}>, not <mujoco>",
+                root.tag_name().name()
+            ),
+        ));
     }
     let mut ctx = Ctx {
         path,
@@ -265,7 +350,8 @@ pub fn parse(text: &str, path: &str) -> Result<Model> {
         eulerseq: vec!['x', 'y', 'z'],
         classes: HashMap::new(),
     };
-    ctx.classes.insert("main".into(), (None, Attrs::new(), Attrs::new()));
+    ctx.classes
+        .insert("main".into(), (None, Attrs::new(), Attrs::new()));
     for node in root.children().filter(|c| c.is_element()) {
         match node.tag_name().name() {
             "compiler" => {
@@ -273,18 +359,31 @@ pub fn parse(text: &str, path: &str) -> Result<Model> {
                     ctx.degrees = match a {
                         "degree" => true,
                         "radian" => false,
-                        other => return Err(err(path, format!("compiler angle=\"{other}\" is neither degree nor radian"))),
+                        other => {
+                            return Err(err(
+                                path,
+                                format!("compiler angle=\"{other}\" is neither degree nor radian"),
+                            ))
+                        }
                     };
                 }
                 if let Some(s) = node.attribute("eulerseq") {
                     if s.len() != 3 || !s.chars().all(|c| "xyzXYZ".contains(c)) {
-                        return Err(err(path, format!("compiler eulerseq=\"{s}\" is not three of xyzXYZ")));
+                        return Err(err(
+                            path,
+                            format!("compiler eulerseq=\"{s}\" is not three of xyzXYZ"),
+                        ));
                     }
                     ctx.eulerseq = s.chars().collect();
                 }
             }
             "default" => read_defaults(&mut ctx, node, None)?,
-            "include" => return Err(err(path, "<include> is not supported; inline the included file")),
+            "include" => {
+                return Err(err(
+                    path,
+                    "<include> is not supported; inline the included file",
+                ))
+            }
             _ => {}
         }
     }
@@ -297,7 +396,13 @@ pub fn parse(text: &str, path: &str) -> Result<Model> {
         match node.tag_name().name() {
             "body" => read_body(&ctx, node, None, "main", &mut model)?,
             "frame" | "replicate" | "attach" => {
-                return Err(err(path, format!("<{}> in <worldbody> is not supported", node.tag_name().name())));
+                return Err(err(
+                    path,
+                    format!(
+                        "<{}> in <worldbody> is not supported",
+                        node.tag_name().name()
+                    ),
+                ));
             }
             _ => {}
         }
@@ -312,6 +417,7 @@ pub fn parse(text: &str, path: &str) -> Result<Model> {
 /// Reads an MJCF file.
 pub fn load(path: &std::path::Path) -> Result<Model> {
     let name = path.display().to_string();
-    let text = std::fs::read_to_string(path).map_err(|e| err(&name, format!("cannot read: {e}")))?;
+    let text =
+        std::fs::read_to_string(path).map_err(|e| err(&name, format!("cannot read: {e}")))?;
     parse(&text, &name)
 }
