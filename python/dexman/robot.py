@@ -261,7 +261,7 @@ class Robot:
         pos_tolerance: float = 1e-4,
         rot_tolerance: float = 1e-3,
         max_iterations: int = 200,
-        restarts: int = 8,
+        restarts: int = 32,
         seed: int = 0,
     ) -> IkResult:
         """Arm joints that put the wrists at ``targets``, other joints unchanged.
@@ -297,11 +297,25 @@ class Robot:
         q0, _ = self._q(q0, "q_init")
         if trajectory and len(q0) != 1:
             raise InvalidInputError("q_init: a trajectory starts from one configuration (dof,)")
-        joints = sorted({j for h in hands for j in h.arm_joints})
-        q, pe, re, ok = self._core.ik(
-            t, [h.wrist_site for h in hands], joints, q0, bool(trajectory), float(pos_tolerance),
-            float(rot_tolerance), int(max_iterations), int(restarts), int(seed),
-        )  # fmt: skip
+        # Arms that share no joint are solved one at a time: a restart for a stuck arm then
+        # leaves a solved one alone. Arms sharing joints (a waist) are solved together.
+        arm_sets = [set(h.arm_joints) for h in hands]
+        shared = any(a & b for i, a in enumerate(arm_sets) for b in arm_sets[i + 1 :])
+        groups = [list(range(len(hands)))] if shared else [[i] for i in range(len(hands))]
+        q = np.repeat(q0, len(t), axis=0) if len(q0) == 1 else q0.copy()
+        pe = np.zeros(t.shape[:2])
+        re = np.zeros(t.shape[:2])
+        ok = np.ones(len(t), dtype=bool)
+        for group in groups:
+            joints = sorted({j for i in group for j in hands[i].arm_joints})
+            q_g, pe_g, re_g, ok_g = self._core.ik(
+                np.ascontiguousarray(t[:, group]), [hands[i].wrist_site for i in group], joints,
+                q0 if trajectory else q, bool(trajectory), float(pos_tolerance),
+                float(rot_tolerance), int(max_iterations), int(restarts), int(seed),
+            )  # fmt: skip
+            q[:, joints] = q_g[:, joints]
+            pe[:, group], re[:, group] = pe_g, re_g
+            ok &= ok_g
         if single:
             return IkResult(q[0], pe[0], re[0], ok[:1])
         return IkResult(q, pe, re, ok)

@@ -34,7 +34,7 @@ impl Default for IkOptions {
             pos_tolerance: 1e-4,
             rot_tolerance: 1e-3,
             max_iterations: 200,
-            restarts: 8,
+            restarts: 32,
             rot_weight: 0.2,
             max_step: 0.3,
             seed: 0,
@@ -126,6 +126,48 @@ fn clamp_to_limits(model: &Model, task: &IkTask, q: &mut [f64]) {
     }
 }
 
+/// The damped step `(JᵀJ + λI)⁻¹ Jᵀe` over the active joints, with joints that sit at a limit
+/// and would be pushed past it held fixed (their column removed and the step solved again), so
+/// that the free joints still make progress at the boundary.
+fn limited_step(
+    model: &Model,
+    task: &IkTask,
+    q: &[f64],
+    jtj: &DMatrix<f64>,
+    jte: &DVector<f64>,
+    damping: f64,
+) -> Option<DVector<f64>> {
+    let na = task.active.len();
+    let mut free = vec![true; na];
+    loop {
+        let idx: Vec<usize> = (0..na).filter(|&c| free[c]).collect();
+        if idx.is_empty() {
+            return Some(DVector::zeros(na));
+        }
+        let m = idx.len();
+        let lhs = DMatrix::from_fn(m, m, |a, b| {
+            jtj[(idx[a], idx[b])] + if a == b { damping } else { 0.0 }
+        });
+        let rhs = DVector::from_fn(m, |a, _| jte[idx[a]]);
+        let sub = lhs.cholesky()?.solve(&rhs);
+        let mut step = DVector::zeros(na);
+        let mut changed = false;
+        for (a, &c) in idx.iter().enumerate() {
+            step[c] = sub[a];
+            if let Some((lo, hi)) = model.joints[task.active[c]].range {
+                let v = q[task.active[c]];
+                if (v <= lo && sub[a] < 0.0) || (v >= hi && sub[a] > 0.0) {
+                    free[c] = false;
+                    changed = true;
+                }
+            }
+        }
+        if !changed {
+            return Some(step);
+        }
+    }
+}
+
 /// One damped-least-squares descent from `q`.
 fn descend(
     model: &Model,
@@ -162,8 +204,7 @@ fn descend(
         let jte = jac.transpose() * &e.err;
         let mut accepted = false;
         while mu <= 1e8 {
-            let lhs = &jtj + DMatrix::identity(na, na) * (mu * energy + 1e-9);
-            let Some(step) = lhs.cholesky().map(|c| c.solve(&jte)) else {
+            let Some(step) = limited_step(model, task, &q, &jtj, &jte, mu * energy + 1e-9) else {
                 mu *= 10.0;
                 continue;
             };
