@@ -7,6 +7,7 @@ import ast
 import inspect
 import multiprocessing as mp
 import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -107,6 +108,29 @@ BAD_CALLS = {
     "affine shapes": (lambda: geom.affine_align(np.ones((4, 4)), np.ones((4, 5))), "d_dst"),
     "affine constant": (lambda: geom.affine_align(np.ones((4, 4)), np.ones((4, 4))), "d_src"),
     "threads zero": (lambda: geom.set_num_threads(0), "n"),
+    "threads huge": (lambda: geom.set_num_threads(2**64), "n"),
+    "seed huge": (lambda: geom.kabsch_ransac(P, P, seed=2**64), "seed"),
+    "threshold None": (lambda: geom.kabsch_ransac(P, P, threshold=None), "threshold"),
+    "icp distance None": (lambda: geom.icp(P, P, max_correspondence_distance=None), "max_corr"),
+    "vsd delta string": (
+        lambda: geom.vsd(POSES, POSES, CUBE_V, CUBE_F, np.ones((3, 4, 4)), np.ones((3, 4, 4), bool), K,
+                         delta="a"),
+        "delta",
+    ),
+    "failure iou nan": (
+        lambda: geom.failure_rate(POSES, POSES, CUBE_V, np.ones((3, 4, 4), bool), K,
+                                  iou_threshold=np.nan),
+        "iou_threshold",
+    ),
+    "kabsch overflow": (lambda: geom.kabsch(P * 1e160, P * 1e160), "P"),
+    "kabsch weight overflow": (lambda: geom.kabsch(P[:5], P[:5], [1e308] * 5), "weights"),
+    "plane overflow": (lambda: geom.fit_plane(P * 1e160), "points"),
+    "normals k": (lambda: geom.estimate_normals(P, 2), "k"),
+    "silhouette too large": (
+        lambda: geom.silhouette(P * 0.01 + [0, 0, 0.5], EYE, K, 2**32, 2**32),
+        "height",
+    ),
+    "raster too large": (lambda: geom.rasterize(CUBE_V, CUBE_F, EYE, K, 2**40, 2**40), "height"),
 }
 
 
@@ -144,41 +168,73 @@ def test_non_contiguous_and_integer_inputs_are_converted():
     np.testing.assert_allclose(T, np.eye(4), atol=1e-12)
 
 
+def ticks_during(call) -> tuple[int, float]:
+    """Runs ``call`` in a thread while this thread counts loop turns; returns the turns counted
+    within the middle 80% of the call (none if the call held the GIL) and its duration."""
+    window = {}
+
+    def work():
+        window["start"] = time.perf_counter()
+        call()
+        window["end"] = time.perf_counter()
+
+    t = threading.Thread(target=work)
+    stamps = []
+    t.start()
+    while t.is_alive():
+        stamps.append(time.perf_counter())
+    t.join()
+    s, e = window["start"], window["end"]
+    lo, hi = s + 0.1 * (e - s), e - 0.1 * (e - s)
+    return sum(lo < x < hi for x in stamps), e - s
+
+
 def test_long_calls_release_the_gil():
     rng = np.random.default_rng(0)
     model = rng.normal(size=(100_000, 3))
     poses = np.tile(np.eye(4), (40, 1, 1))
     poses[:, :3, 3] = rng.normal(scale=0.01, size=(40, 3))
-    done = threading.Event()
-
-    def work():
-        geom.add_s(poses, np.tile(np.eye(4), (40, 1, 1)), model, align=False)
-        done.set()
-
-    t = threading.Thread(target=work)
-    t.start()
-    ticks = 0
-    while not done.is_set():
-        ticks += 1
-    t.join()
-    # Had the call held the GIL, this loop could not have run while it worked.
-    assert ticks > 10_000
+    ticks, duration = ticks_during(
+        lambda: geom.add_s(poses, np.tile(np.eye(4), (40, 1, 1)), model, align=False)
+    )
+    assert duration > 0.05
+    assert ticks > 1000
+    # The probe itself tells the two apart: a C call that holds the GIL lets no turn through.
+    big = rng.random(3_000_000).tolist()
+    held, duration = ticks_during(lambda: sorted(big))
+    assert duration > 0.05 and held == 0
 
 
-def _stub_functions() -> dict[str, list[str]]:
+def _stub() -> tuple[dict[str, list[str]], dict[str, dict[str, list[str]]]]:
+    """Functions (name → parameters) and classes (name → member → parameters) of the stub."""
     tree = ast.parse(Path(_core.__file__).with_name("_core.pyi").read_text())
-    return {
-        n.name: [a.arg for a in n.args.args] for n in tree.body if isinstance(n, ast.FunctionDef)
+
+    def params(f):
+        return [a.arg for a in f.args.args if a.arg != "self"]
+
+    funcs = {n.name: params(n) for n in tree.body if isinstance(n, ast.FunctionDef)}
+    classes = {
+        c.name: {f.name: params(f) for f in c.body if isinstance(f, ast.FunctionDef)}
+        for c in tree.body
+        if isinstance(c, ast.ClassDef)
     }
+    return funcs, classes
 
 
 def test_stub_matches_the_compiled_module():
-    stub = _stub_functions()
+    funcs, classes = _stub()
     public = {n for n in dir(_core) if not n.startswith("_")}
-    assert set(stub) == public
-    for name, params in stub.items():
-        sig = inspect.signature(getattr(_core, name))
-        assert list(sig.parameters) == params, name
+    assert set(funcs) | set(classes) == public
+    for name, params in funcs.items():
+        assert list(inspect.signature(getattr(_core, name)).parameters) == params, name
+    for cname, members in classes.items():
+        cls = getattr(_core, cname)
+        assert {m for m in dir(cls) if not m.startswith("_")} == set(members), cname
+        for m, params in members.items():
+            attr = getattr(cls, m)
+            if callable(attr):
+                got = [p for p in inspect.signature(attr).parameters if p != "self"]
+                assert got == params, f"{cname}.{m}"
     assert (Path(dexman.__file__).parent / "py.typed").is_file()
 
 

@@ -162,3 +162,13 @@ def test_contact_pairs_on_real_mesh(ycb_mesh, rng):
     ref = brute_contact_pairs(kp, [verts], poses, th)
     assert len(cp) == len(ref)
     np.testing.assert_allclose(cp.distance, [r[3] for r in ref], atol=1e-12)
+
+
+def test_contact_pairs_keep_pairs_exactly_at_the_threshold():
+    q = np.array([0.027, 0.011, 0.018])
+    tau = float(np.linalg.norm(q))
+    cp = geom.contact_pairs(q[None, None], [np.zeros((1, 3))], np.eye(4)[None, None], tau)
+    assert len(cp) == 1 and cp.distance[0] == tau
+    cp = geom.contact_pairs(q[None, None], [np.zeros((1, 3))], np.eye(4)[None, None],
+                            np.nextafter(tau, 0))
+    assert len(cp) == 0

@@ -187,3 +187,47 @@ def test_estimate_normals_on_a_plane(rng):
     pts = np.c_[rng.uniform(-1, 1, (500, 2)), np.zeros(500)]
     n = geom.estimate_normals(pts, 12)
     np.testing.assert_allclose(np.abs(n[:, 2]), 1.0, atol=1e-9)
+
+
+def test_kabsch_ransac_on_a_large_cloud_with_half_outliers():
+    # Inlier ratios cubed fall below 1e-16 on the first sample here; the iteration count must
+    # not collapse to zero.
+    rng = np.random.default_rng(0)
+    n = 300_000
+    P = rng.uniform(-1, 1, (n, 3))
+    R = Rotation.random(random_state=3).as_matrix()
+    Q = P @ R.T + [0.1, 0.2, 0.3]
+    out = rng.random(n) < 0.5
+    Q[out] = rng.uniform(-1, 1, (out.sum(), 3))
+    T, inliers = geom.kabsch_ransac(P, Q, threshold=0.01)
+    assert np.abs(T[:3, :3] - R).max() < 1e-9
+    assert inliers.sum() >= (~out).sum()
+
+
+def test_kabsch_ransac_without_agreement_raises(rng):
+    with pytest.raises(DegenerateGeometryError, match="threshold"):
+        geom.kabsch_ransac(rng.normal(size=(30, 3)), rng.normal(size=(30, 3)) * 100, 1e-3)
+
+
+def test_icp_far_from_the_origin(rng):
+    target = rng.normal(size=(2000, 3)) * [0.1, 0.06, 0.03]
+    T = np.eye(4)
+    T[:3, :3] = Rotation.from_rotvec([0.05, -0.03, 0.04]).as_matrix()
+    T[:3, 3] = [0.004, -0.002, 0.003]
+    for offset in (0.0, 100.0, 1000.0):
+        shift = np.eye(4)
+        shift[:3, 3] = offset
+        # The same problem moved away from the origin: T conjugated by the shift.
+        Ts = shift @ T @ np.linalg.inv(shift)
+        tgt = target + offset
+        res = geom.icp(transform(np.linalg.inv(Ts), tgt), tgt, max_correspondence_distance=0.05,
+                       tolerance=1e-12, max_iterations=100)
+        assert res.converged, offset
+        np.testing.assert_allclose(res.T[:3, :3], Ts[:3, :3], atol=1e-6)
+        np.testing.assert_allclose(res.T[:3, 3], Ts[:3, 3], atol=1e-6 * max(1.0, offset))
+
+
+def test_icp_without_usable_normals_raises(rng):
+    src = rng.normal(size=(100, 3)) * 0.05
+    with pytest.raises(ConvergenceError, match="normal"):
+        geom.icp(src, src + np.array([0.01, 0, 0]), target_normals=np.zeros((100, 3)))

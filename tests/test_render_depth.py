@@ -452,3 +452,14 @@ def test_depth_tools_bad_input():
     _raises(r"^mask", geom.affine_align, depth, depth, np.ones((20, 19), bool))
     _raises(r"^d_src", geom.affine_align, "not a depth", depth)
     _raises(r"^hand_points", geom.hand_width_scale, np.ones((5, 2)), np.ones((5, 3)))
+
+
+def test_affine_align_far_from_zero_and_on_stacks():
+    rng = np.random.default_rng(0)
+    for base, spread in ((1e4, 1e-3), (1e5, 1e-2)):
+        s = base + rng.uniform(0.5, 1.5, (48, 64)) * spread
+        a, b = geom.affine_align(s, 2 * s + 1)
+        assert a == pytest.approx(2, rel=1e-4)
+    stack = rng.uniform(0.5, 1.5, (3, 8, 8))
+    a, b = geom.affine_align(stack, 0.5 * stack + 0.25)
+    assert (a, b) == (pytest.approx(0.5), pytest.approx(0.25))

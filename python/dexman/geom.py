@@ -102,16 +102,30 @@ def _masks(x: Any, name: str, shape: Shape) -> np.ndarray:
     return np.ascontiguousarray(a != 0) if a.dtype != np.bool_ else a
 
 
-def _positive_int(x: Any, name: str) -> int:
-    if isinstance(x, bool) or not isinstance(x, int | np.integer) or x <= 0:
-        raise InvalidInputError(f"{name}: expected a positive integer, got {x!r}")
+_INT_MAX = 2**63 - 1
+
+
+def _positive_int(x: Any, name: str, upper: int = _INT_MAX) -> int:
+    if isinstance(x, bool) or not isinstance(x, int | np.integer) or not 0 < x <= upper:
+        raise InvalidInputError(f"{name}: expected an integer in [1, {upper}], got {x!r}")
     return int(x)
 
 
-def _nonneg_int(x: Any, name: str) -> int:
-    if isinstance(x, bool) or not isinstance(x, int | np.integer) or x < 0:
-        raise InvalidInputError(f"{name}: expected a non-negative integer, got {x!r}")
+def _nonneg_int(x: Any, name: str, upper: int = _INT_MAX) -> int:
+    if isinstance(x, bool) or not isinstance(x, int | np.integer) or not 0 <= x <= upper:
+        raise InvalidInputError(f"{name}: expected an integer in [0, {upper}], got {x!r}")
     return int(x)
+
+
+def _float(x: Any, name: str) -> float:
+    """A finite real number; range checks are the kernel's."""
+    try:
+        v = float(x)
+    except (TypeError, ValueError):
+        raise InvalidInputError(f"{name}: expected a real number, got {x!r}") from None
+    if not np.isfinite(v):
+        raise InvalidInputError(f"{name}: must be finite, got {v}")
+    return v
 
 
 def _poses(x: Any, name: str) -> np.ndarray:
@@ -124,7 +138,7 @@ def _poses(x: Any, name: str) -> np.ndarray:
 def set_num_threads(n: int | None) -> None:
     """Sets the number of worker threads of the geometry kernels (``None``: back to
     ``DEXMAN_NUM_THREADS`` or all cores)."""
-    _core.set_num_threads(None if n is None else _positive_int(n, "n"))
+    _core.set_num_threads(None if n is None else _positive_int(n, "n", 4096))
 
 
 def get_num_threads() -> int:
@@ -170,9 +184,10 @@ def closest_points_on_mesh(points: Any, vertices: Any, faces: Any) -> ClosestPoi
     Args:
         points: ``(N, 3)`` query points, mesh frame.
         vertices: ``(V, 3)`` mesh vertices.
-        faces: ``(F, 3)`` integer vertex indices, ``F >= 1``. Zero-area faces are skipped (their
-            closest points lie on edges the neighbouring faces share); a mesh with only
-            zero-area faces raises :class:`DegenerateGeometryError`.
+        faces: ``(F, 3)`` integer vertex indices, ``F >= 1``. Zero-area faces are skipped: on
+            a mesh their closest points lie on edges that neighbouring faces share, but a query
+            nearest to an isolated zero-area face gets the closest proper face instead. A mesh
+            with only zero-area faces raises :class:`DegenerateGeometryError`.
 
     Returns:
         :class:`ClosestPoints` ``(points, distance, triangle, normal)``.
@@ -298,9 +313,9 @@ def kabsch_ransac(
     return _core.kabsch_ransac(
         p,
         _floats(Q, "Q", (p.shape[0], 3)),
-        float(threshold),
+        _float(threshold, "threshold"),
         _positive_int(max_iterations, "max_iterations"),
-        float(confidence),
+        _float(confidence, "confidence"),
         _nonneg_int(seed, "seed"),
     )
 
@@ -392,9 +407,9 @@ def fit_plane_ransac(
     """
     return _core.fit_plane_ransac(
         _floats(points, "points", ("N", 3)),
-        float(threshold),
+        _float(threshold, "threshold"),
         _positive_int(max_iterations, "max_iterations"),
-        float(confidence),
+        _float(confidence, "confidence"),
         _nonneg_int(seed, "seed"),
     )
 
@@ -473,9 +488,9 @@ def icp(
             s,
             t,
             _floats(init, "init", (4, 4)),
-            float(max_correspondence_distance),
+            _float(max_correspondence_distance, "max_correspondence_distance"),
             _positive_int(max_iterations, "max_iterations"),
-            float(tolerance),
+            _float(tolerance, "tolerance"),
             n,
             _positive_int(normal_neighbours, "normal_neighbours"),
         )
@@ -599,7 +614,8 @@ def auc(
     ``auc(vsd_scores, 0.5, 0.1, higher_is_better=True)``.
     """
     e = _floats(errors, "errors", ("L",))
-    return _core.auc(e, float(min_threshold), float(max_threshold), bool(higher_is_better))
+    lo, hi = _float(min_threshold, "min_threshold"), _float(max_threshold, "max_threshold")
+    return _core.auc(e, lo, hi, bool(higher_is_better))
 
 
 def vsd(
@@ -642,7 +658,7 @@ def vsd(
         d,
         _masks(masks, "masks", d.shape),
         _floats(K, "K", (3, 3)),
-        float(delta),
+        _float(delta, "delta"),
         bool(align),
     )
 
@@ -705,7 +721,7 @@ def failure_rate(
         m,
         _floats(K, "K", (3, 3)),
         v,
-        float(iou_threshold),
+        _float(iou_threshold, "iou_threshold"),
         bool(align),
     )
     return FailureRate(rate, ious, failed)
@@ -737,19 +753,16 @@ def affine_align(d_src: Any, d_dst: Any, mask: Any = None) -> tuple[float, float
     """Affine depth alignment of App. A.1: ``(α, β) = argmin Σ (α d_src + β − d_dst)²``.
 
     Args:
-        d_src, d_dst: depth maps of the same shape (e.g. ``(H, W)``), the same frame seen in
-            two chunks.
+        d_src, d_dst: depth maps of the same shape (``(H, W)``, or ``(L, H, W)`` for several
+            overlapping frames at once), the same frames seen in two chunks.
         mask: optional bool array of that shape (the object's region); pixels where either
             depth is 0, negative or non-finite are left out.
 
     Returns:
         ``(alpha, beta)``; apply as ``alpha * d_src + beta``.
     """
-    a = (
-        _floats(d_src, "d_src", ("H", "W"))
-        if np.ndim(d_src) == 2
-        else _floats(d_src, "d_src", ("N",))
-    )
+    a = np.asarray(d_src)
+    a = _floats(a, "d_src", tuple(f"D{i}" for i in range(max(a.ndim, 1))))
     b = _floats(d_dst, "d_dst", a.shape)
     m = None if mask is None else _masks(mask, "mask", a.shape)
     return _core.affine_align(a, b, m)

@@ -65,7 +65,8 @@ class Keypoints(NamedTuple):
     """Hand keypoints in the world frame."""
 
     positions: np.ndarray
-    """``(N, H, 9, 3)`` metres, ``H`` hands in :data:`HANDS` order, keypoints as :data:`KEYPOINTS`."""
+    """``(N, H, 9, 3)`` metres; ``H`` hands in :data:`HANDS` order, keypoints in
+    :data:`KEYPOINTS` order."""
     normals: np.ndarray
     """``(N, H, 9, 3)`` unit outward normals (palm side)."""
 

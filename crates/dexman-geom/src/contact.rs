@@ -86,8 +86,12 @@ pub fn contact_pairs(
         for (jj, p) in keypoints[f * j..(f + 1) * j].iter().enumerate() {
             for (oo, index) in indices.iter().enumerate() {
                 let q = poses[f * o + oo].apply_inverse(p);
-                if let Some((v, d)) = index.nearest_within(&q, thresholds[jj]) {
-                    rows.push((jj as u32, oo as u32, v as u64, d));
+                // Search a hair beyond τ (squared distances round differently), then keep
+                // exactly the pairs with distance ≤ τ.
+                if let Some((v, d)) = index.nearest_within(&q, thresholds[jj] * (1.0 + 1e-12)) {
+                    if d <= thresholds[jj] {
+                        rows.push((jj as u32, oo as u32, v as u64, d));
+                    }
                 }
             }
         }

@@ -31,16 +31,14 @@ pub fn affine_align(src: &[f64], dst: &[f64], mask: Option<&[bool]>) -> Result<(
             ));
         }
     }
-    let (mut n, mut sx, mut sy, mut sxx, mut sxy) = (0.0, 0.0, 0.0, 0.0, 0.0);
-    for i in 0..src.len() {
-        if mask.is_some_and(|m| !m[i]) || !usable(src[i]) || !usable(dst[i]) {
-            continue;
-        }
+    let usable_at = |i: usize| mask.is_none_or(|m| m[i]) && usable(src[i]) && usable(dst[i]);
+    // Two passes (means, then centred moments): one-pass sums lose the spread when the depths
+    // sit far from zero relative to it.
+    let (mut n, mut sx, mut sy) = (0.0, 0.0, 0.0);
+    for i in (0..src.len()).filter(|&i| usable_at(i)) {
         n += 1.0;
         sx += src[i];
         sy += dst[i];
-        sxx += src[i] * src[i];
-        sxy += src[i] * dst[i];
     }
     if n < 2.0 {
         return Err(degenerate(
@@ -49,9 +47,12 @@ pub fn affine_align(src: &[f64], dst: &[f64], mask: Option<&[bool]>) -> Result<(
         ));
     }
     let (mx, my) = (sx / n, sy / n);
-    let var = sxx / n - mx * mx;
-    let cov = sxy / n - mx * my;
-    if !(var > 1e-18 * mx * mx.max(1.0)) {
+    let (mut var, mut cov) = (0.0, 0.0);
+    for i in (0..src.len()).filter(|&i| usable_at(i)) {
+        var += (src[i] - mx) * (src[i] - mx);
+        cov += (src[i] - mx) * (dst[i] - my);
+    }
+    if !(var > 1e-24 * n * mx * mx) || !var.is_finite() {
         return Err(degenerate(
             "d_src",
             "depth is constant over the mask; the scale is not determined",

@@ -46,7 +46,7 @@ pub struct IcpResult {
 /// Unit normals of `points` by PCA over each point's `k` nearest neighbours; a point whose
 /// neighbourhood is a line or a point gets a zero normal (and is then left out of the fit).
 pub fn estimate_normals(points: &[P3], index: &PointIndex, k: usize) -> Vec<P3> {
-    let k = k.clamp(3, points.len().max(3));
+    let k = k.min(points.len());
     parallel::map_range(points.len(), 512, |i| {
         let nn = index.nearest_k(&points[i], k);
         if nn.len() < 3 {
@@ -63,8 +63,9 @@ pub fn estimate_normals(points: &[P3], index: &PointIndex, k: usize) -> Vec<P3> 
         }
         let eig = SymmetricEigen::new(s);
         let mut order = [0usize, 1, 2];
-        order.sort_by(|&a, &b| eig.eigenvalues[a].partial_cmp(&eig.eigenvalues[b]).unwrap());
-        if !(eig.eigenvalues[order[2]] > 0.0)
+        order.sort_by(|&a, &b| eig.eigenvalues[a].total_cmp(&eig.eigenvalues[b]));
+        if !eig.eigenvalues.iter().all(|v| v.is_finite())
+            || !(eig.eigenvalues[order[2]] > 0.0)
             || eig.eigenvalues[order[1]] <= 1e-12 * eig.eigenvalues[order[2]]
         {
             return [0.0; 3];
@@ -77,8 +78,32 @@ pub fn estimate_normals(points: &[P3], index: &PointIndex, k: usize) -> Vec<P3> 
 struct Normal {
     jtj: Matrix6<f64>,
     jtr: Vector6<f64>,
+    /// Correspondences within the distance, and those of them with a usable target normal.
     count: usize,
+    usable: usize,
     sq: f64,
+}
+
+impl Normal {
+    fn zero() -> Self {
+        Normal {
+            jtj: Matrix6::zeros(),
+            jtr: Vector6::zeros(),
+            count: 0,
+            usable: 0,
+            sq: 0.0,
+        }
+    }
+
+    fn add(self, b: Normal) -> Normal {
+        Normal {
+            jtj: self.jtj + b.jtj,
+            jtr: self.jtr + b.jtr,
+            count: self.count + b.count,
+            usable: self.usable + b.usable,
+            sq: self.sq + b.sq,
+        }
+    }
 }
 
 /// Aligns `source (N,3)` to `target (M,3)` from `init` (source-to-target) by point-to-plane ICP.
@@ -107,6 +132,12 @@ pub fn icp(
             format!("must be non-negative, got {}", options.tolerance),
         ));
     }
+    if options.normal_neighbours < 3 {
+        return Err(invalid(
+            "normal_neighbours",
+            format!("must be at least 3, got {}", options.normal_neighbours),
+        ));
+    }
     let index = PointIndex::new("target", target)?;
     let normals: Vec<P3> = match target_normals {
         Some(n) => {
@@ -132,15 +163,12 @@ pub fn icp(
     };
     let chunk = 1024;
     let chunks = source.len().div_ceil(chunk);
-    let accumulate = |t: &Rigid| -> Normal {
-        let parts = parallel::map_range(chunks, 1, |c| {
-            let mut acc = Normal {
-                jtj: Matrix6::zeros(),
-                jtr: Vector6::zeros(),
-                count: 0,
-                sq: 0.0,
-            };
-            for p in &source[c * chunk..((c + 1) * chunk).min(source.len())] {
+    // The rotation is linearised about `c`, the centroid of the moved source: linearising
+    // about the origin instead couples rotation and translation and stalls far from it.
+    let accumulate = |t: &Rigid, c: &Vector3<f64>| -> Normal {
+        let parts = parallel::map_range(chunks, 1, |k| {
+            let mut acc = Normal::zero();
+            for p in &source[k * chunk..((k + 1) * chunk).min(source.len())] {
                 let tp = t.apply(p);
                 let (j, d) = index.nearest(&tp);
                 if d > max_d {
@@ -152,39 +180,40 @@ pub fn icp(
                 if n == Vector3::zeros() {
                     continue;
                 }
+                acc.usable += 1;
                 let tpv = v3(&tp);
                 let r = n.dot(&(tpv - v3(&target[j])));
-                let a = tpv.cross(&n);
+                let a = (tpv - c).cross(&n);
                 let jrow = Vector6::new(a[0], a[1], a[2], n[0], n[1], n[2]);
                 acc.jtj += jrow * jrow.transpose();
                 acc.jtr += jrow * r;
             }
             acc
         });
-        parts.into_iter().fold(
-            Normal {
-                jtj: Matrix6::zeros(),
-                jtr: Vector6::zeros(),
-                count: 0,
-                sq: 0.0,
-            },
-            |a, b| Normal {
-                jtj: a.jtj + b.jtj,
-                jtr: a.jtr + b.jtr,
-                count: a.count + b.count,
-                sq: a.sq + b.sq,
-            },
-        )
+        parts.into_iter().fold(Normal::zero(), Normal::add)
+    };
+    let centroid = |t: &Rigid| {
+        source
+            .iter()
+            .fold(Vector3::zeros(), |a, p| a + v3(&t.apply(p)))
+            / source.len() as f64
     };
     let mut t = *init;
     let mut converged = false;
     let mut iterations = 0;
     for _ in 0..options.max_iterations {
-        let acc = accumulate(&t);
+        let c = centroid(&t);
+        let acc = accumulate(&t, &c);
         if acc.count == 0 {
             return Err(no_convergence(
                 "icp",
                 format!("no source point has a target point within max_correspondence_distance = {max_d} m; check init"),
+            ));
+        }
+        if acc.usable == 0 {
+            return Err(no_convergence(
+                "icp",
+                "no correspondence has a usable target normal (given as zero, or the target is a line or a point)",
             ));
         }
         iterations += 1;
@@ -200,7 +229,7 @@ pub fn icp(
         let dr = *Rotation3::new(w).matrix();
         t = Rigid {
             r: dr * t.r,
-            t: dr * t.t + dt,
+            t: dr * (t.t - c) + c + dt,
         };
         // Re-orthonormalise against drift over many small updates.
         t.r = Rotation3::from_matrix(&t.r).into_inner();
@@ -209,7 +238,7 @@ pub fn icp(
             break;
         }
     }
-    let acc = accumulate(&t);
+    let acc = accumulate(&t, &centroid(&t));
     if acc.count == 0 {
         return Err(no_convergence(
             "icp",

@@ -241,6 +241,12 @@ pub fn failure_rate(
     align: bool,
 ) -> Result<Failures> {
     check_points("vertices", vertices)?;
+    if !(0.0..=1.0).contains(&iou_threshold) {
+        return Err(invalid(
+            "iou_threshold",
+            format!("must lie in [0, 1], got {iou_threshold}"),
+        ));
+    }
     let pred = maybe_align(pred, gt, align)?;
     check_stack("masks", masks.len(), pred.len(), height, width)?;
     if let Some(v) = valid {

@@ -5,7 +5,7 @@
 //! camera, which is the "up" the scene alignment needs.
 
 use crate::error::{degenerate, invalid, Result};
-use crate::types::{check_points, v3, P3};
+use crate::types::{check_points, ransac_iterations, v3, P3};
 use nalgebra::{Matrix3, SymmetricEigen, Vector3};
 use rand::seq::index::sample;
 use rand::SeedableRng;
@@ -63,9 +63,15 @@ fn fit_plane_unchecked(points: &[P3]) -> Result<Plane> {
         let a = v3(p) - c;
         s += a * a.transpose();
     }
+    if !s.iter().all(|v| v.is_finite()) {
+        return Err(invalid(
+            "points",
+            "coordinates too large: their scatter overflows",
+        ));
+    }
     let eig = SymmetricEigen::new(s);
     let mut order = [0usize, 1, 2];
-    order.sort_by(|&a, &b| eig.eigenvalues[a].partial_cmp(&eig.eigenvalues[b]).unwrap());
+    order.sort_by(|&a, &b| eig.eigenvalues[a].total_cmp(&eig.eigenvalues[b]));
     let (small, mid, large) = (order[0], order[1], order[2]);
     if !(eig.eigenvalues[large] > 0.0)
         || eig.eigenvalues[mid] <= LINE_RATIO * eig.eigenvalues[large]
@@ -140,19 +146,25 @@ pub fn fit_plane_ransac(points: &[P3], options: &PlaneRansacOptions) -> Result<(
             continue;
         }
         let plane = orient(nrm, a);
+        if !(plane.offset.is_finite() && plane.normal.iter().all(|v| v.is_finite())) {
+            continue;
+        }
         let count = points
             .iter()
             .filter(|p| plane.signed_distance(p).abs() <= options.threshold)
             .count();
         if best.as_ref().is_none_or(|(_, c)| count > *c) {
             best = Some((plane, count));
-            let p_good = (count as f64 / n as f64).powi(3);
-            needed = if p_good >= 1.0 {
-                0
-            } else {
-                ((1.0 - options.confidence).ln() / (1.0 - p_good).ln()).ceil() as usize
-            };
+            needed = ransac_iterations(
+                count as f64 / n as f64,
+                3,
+                options.confidence,
+                options.max_iterations,
+            );
         }
+    }
+    if best.as_ref().is_some_and(|(_, c)| *c < 3) {
+        best = None;
     }
     let Some((plane, _)) = best else {
         return Err(degenerate(

@@ -3,7 +3,7 @@
 
 use crate::error::{degenerate, invalid, Result};
 use crate::parallel;
-use crate::types::{check_finite, dist, v3, Rigid, P3};
+use crate::types::{check_finite, dist, ransac_iterations, v3, Rigid, P3};
 use nalgebra::{Matrix3, Vector3};
 use rand::seq::index::sample;
 use rand::SeedableRng;
@@ -66,8 +66,12 @@ fn check_pair(p: &[P3], q: &[P3], weights: Option<&[f64]>) -> Result<()> {
                 format!("value {i} is negative ({})", w[i]),
             ));
         }
-        if w.iter().sum::<f64>() <= 0.0 {
+        let total = w.iter().sum::<f64>();
+        if total <= 0.0 {
             return Err(invalid("weights", "sum to zero"));
+        }
+        if !total.is_finite() {
+            return Err(invalid("weights", "are too large: their sum overflows"));
         }
     }
     Ok(())
@@ -120,7 +124,7 @@ fn rotation_from_cross_covariance(h: &Matrix3<f64>) -> Result<(Matrix3<f64>, f64
         svd.singular_values[1],
         svd.singular_values[2],
     ];
-    s.sort_by(|a, b| b.partial_cmp(a).unwrap());
+    s.sort_by(|a, b| b.total_cmp(a));
     if !(s[0] > 0.0) || s[1] <= RANK_RATIO * s[0] {
         return Err(degenerate(
             "P",
@@ -131,11 +135,7 @@ fn rotation_from_cross_covariance(h: &Matrix3<f64>) -> Result<(Matrix3<f64>, f64
     let d = (v * u.transpose()).determinant().signum();
     // Flip the axis of the smallest singular value when the best orthogonal map is a reflection.
     let smallest = (0..3)
-        .min_by(|&a, &b| {
-            svd.singular_values[a]
-                .partial_cmp(&svd.singular_values[b])
-                .unwrap()
-        })
+        .min_by(|&a, &b| svd.singular_values[a].total_cmp(&svd.singular_values[b]))
         .unwrap();
     let mut dm = Matrix3::identity();
     dm[(smallest, smallest)] = d;
@@ -151,8 +151,22 @@ pub fn kabsch(p: &[P3], q: &[P3], weights: Option<&[f64]>) -> Result<Rigid> {
     kabsch_unchecked(p, q, weights)
 }
 
-fn kabsch_unchecked(p: &[P3], q: &[P3], weights: Option<&[f64]>) -> Result<Rigid> {
+fn finite_moments(p: &[P3], q: &[P3], weights: Option<&[f64]>) -> Result<Moments> {
     let m = moments(p, q, weights);
+    if !(m.h.iter().all(|v| v.is_finite())
+        && m.var_p.is_finite()
+        && m.cp.iter().chain(m.cq.iter()).all(|v| v.is_finite()))
+    {
+        return Err(invalid(
+            "P",
+            "coordinates or weights too large: their moments overflow",
+        ));
+    }
+    Ok(m)
+}
+
+fn kabsch_unchecked(p: &[P3], q: &[P3], weights: Option<&[f64]>) -> Result<Rigid> {
+    let m = finite_moments(p, q, weights)?;
     let (r, _) = rotation_from_cross_covariance(&m.h)?;
     Ok(Rigid {
         r,
@@ -163,7 +177,7 @@ fn kabsch_unchecked(p: &[P3], q: &[P3], weights: Option<&[f64]>) -> Result<Rigid
 /// The similarity `x ↦ s R x + t` minimising `Σ w_i |s R p_i + t − q_i|²` (Umeyama 1991).
 pub fn umeyama(p: &[P3], q: &[P3], weights: Option<&[f64]>) -> Result<Similarity> {
     check_pair(p, q, weights)?;
-    let m = moments(p, q, weights);
+    let m = finite_moments(p, q, weights)?;
     if m.var_p <= 0.0 {
         return Err(degenerate(
             "P",
@@ -260,15 +274,12 @@ pub fn kabsch_ransac(p: &[P3], q: &[P3], options: &RansacOptions) -> Result<(Rig
         };
         if better {
             best = Some((t, count, cost));
-            let ratio = count as f64 / n as f64;
-            let p_good = ratio.powi(3);
-            needed = if p_good >= 1.0 {
-                0
-            } else if p_good <= 0.0 {
-                options.max_iterations
-            } else {
-                ((1.0 - options.confidence).ln() / (1.0 - p_good).ln()).ceil() as usize
-            };
+            needed = ransac_iterations(
+                count as f64 / n as f64,
+                3,
+                options.confidence,
+                options.max_iterations,
+            );
         }
     }
     let Some((mut t, _, _)) = best else {
@@ -278,6 +289,12 @@ pub fn kabsch_ransac(p: &[P3], q: &[P3], options: &RansacOptions) -> Result<(Rig
         ));
     };
     let (mut mask, mut count, _) = inliers_of(&t, p, q, options.threshold);
+    if count < 3 {
+        return Err(degenerate(
+            "Q",
+            format!("no 3 correspondences agree within threshold = {} m; the transform is not determined", options.threshold),
+        ));
+    }
     for _ in 0..10 {
         if count < 3 {
             break;

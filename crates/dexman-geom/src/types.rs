@@ -179,12 +179,21 @@ pub fn check_intrinsics(arg: &str, k: &[f64; 9]) -> Result<Matrix3<f64>> {
     Ok(Matrix3::from_row_slice(k))
 }
 
-/// Checks that an image size is non-zero.
+/// Largest image the kernels render, in pixels (a 16k × 16k image).
+pub const MAX_PIXELS: usize = 1 << 28;
+
+/// Checks that an image size is non-zero and at most `MAX_PIXELS`.
 pub fn check_image_size(height: usize, width: usize) -> Result<()> {
     if height == 0 || width == 0 {
         return Err(invalid(
             "height/width",
             format!("image size must be positive, got {height}×{width}"),
+        ));
+    }
+    if height.checked_mul(width).is_none_or(|p| p > MAX_PIXELS) {
+        return Err(invalid(
+            "height/width",
+            format!("image size {height}×{width} exceeds {MAX_PIXELS} pixels"),
         ));
     }
     Ok(())
@@ -215,4 +224,26 @@ pub fn check_faces(arg: &str, faces: &[[i64; 3]], n_vertices: usize) -> Result<V
             Ok(out)
         })
         .collect()
+}
+
+/// Samples RANSAC needs so that one of them is outlier-free with probability `confidence`,
+/// when a fraction `inlier_ratio` of the data are inliers and a sample has `sample_size`
+/// points; capped at `max_iterations`. Stays exact for tiny ratios (`ln_1p`), where
+/// `ln(1 − p)` would round to zero.
+pub fn ransac_iterations(
+    inlier_ratio: f64,
+    sample_size: i32,
+    confidence: f64,
+    max_iterations: usize,
+) -> usize {
+    let p_good = inlier_ratio.powi(sample_size);
+    if p_good >= 1.0 {
+        return 0;
+    }
+    let n = (1.0 - confidence).ln() / (-p_good).ln_1p();
+    if n.is_finite() && n >= 0.0 {
+        (n.ceil() as usize).min(max_iterations)
+    } else {
+        max_iterations
+    }
 }

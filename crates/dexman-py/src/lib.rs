@@ -328,6 +328,9 @@ fn icp<'py>(
 #[pyfunction]
 fn estimate_normals<'py>(py: Python<'py>, points: F2<'py>, k: usize) -> PyResult<A2<'py, f64>> {
     let p = conv::points(&points, "points")?;
+    if k < 3 {
+        return Err(invalid("k", format!("must be at least 3, got {k}")));
+    }
     let n = py
         .detach(|| {
             g::nearest::PointIndex::new("points", p).map(|idx| g::icp::estimate_normals(p, &idx, k))
@@ -414,7 +417,9 @@ fn align_first_frame<'py>(
     t_gt: F3<'py>,
 ) -> PyResult<A3<'py, f64>> {
     let (p, g) = trajectories(&t_pred, &t_gt)?;
-    let a = g::metrics::align_first_frame(&p, &g).py_err()?;
+    let a = py
+        .detach(|| g::metrics::align_first_frame(&p, &g))
+        .py_err()?;
     Ok(matrices_out(
         py,
         a.iter().map(|r| r.to_row_major()).collect(),
@@ -455,18 +460,15 @@ fn add<'py>(
 
 #[pyfunction]
 fn auc(
+    py: Python<'_>,
     values: PyReadonlyArray1<'_, f64>,
     min_threshold: f64,
     max_threshold: f64,
     higher_is_better: bool,
 ) -> PyResult<f64> {
-    g::metrics::auc(
-        slice(&values, "errors")?,
-        min_threshold,
-        max_threshold,
-        higher_is_better,
-    )
-    .py_err()
+    let v = slice(&values, "errors")?;
+    py.detach(|| g::metrics::auc(v, min_threshold, max_threshold, higher_is_better))
+        .py_err()
 }
 
 fn image_stack<'a, T: numpy::Element>(
@@ -575,13 +577,16 @@ fn temporal_stability<'py>(
     align: bool,
 ) -> PyResult<(f64, f64, A1<'py, f64>)> {
     let (p, g) = trajectories(&t_pred, &t_gt)?;
-    let (mean, std, s) = g::metrics::temporal_stability(&p, &g, align).py_err()?;
+    let (mean, std, s) = py
+        .detach(|| g::metrics::temporal_stability(&p, &g, align))
+        .py_err()?;
     Ok((mean, std, vec_out(py, s)))
 }
 
 #[pyfunction]
 #[pyo3(signature = (d_src, d_dst, mask=None))]
 fn affine_align(
+    py: Python<'_>,
     d_src: PyReadonlyArray<'_, f64, numpy::IxDyn>,
     d_dst: PyReadonlyArray<'_, f64, numpy::IxDyn>,
     mask: Option<PyReadonlyArray<'_, bool, numpy::IxDyn>>,
@@ -609,7 +614,8 @@ fn affine_align(
         }
     }
     let m = mask.as_ref().map(|m| slice(m, "mask")).transpose()?;
-    g::depth::affine_align(slice(&d_src, "d_src")?, slice(&d_dst, "d_dst")?, m).py_err()
+    let (a, b) = (slice(&d_src, "d_src")?, slice(&d_dst, "d_dst")?);
+    py.detach(|| g::depth::affine_align(a, b, m)).py_err()
 }
 
 #[pyfunction]
@@ -631,17 +637,18 @@ fn unproject_depth<'py>(
     }
     let kk = types::check_intrinsics("K", &matrix3(&k, "K")?).py_err()?;
     let m = mask.as_ref().map(|m| slice(m, "mask")).transpose()?;
-    let p = g::depth::unproject(slice(&depth_map, "depth")?, m, &kk, s[0], s[1]).py_err()?;
+    let d = slice(&depth_map, "depth")?;
+    let p = py
+        .detach(|| g::depth::unproject(d, m, &kk, s[0], s[1]))
+        .py_err()?;
     Ok(points_out(py, p))
 }
 
 #[pyfunction]
-fn hand_width_scale(hand_points: F2<'_>, depth_points: F2<'_>) -> PyResult<f64> {
-    g::depth::hand_width_scale(
-        conv::points(&hand_points, "hand_points")?,
-        conv::points(&depth_points, "depth_points")?,
-    )
-    .py_err()
+fn hand_width_scale(py: Python<'_>, hand_points: F2<'_>, depth_points: F2<'_>) -> PyResult<f64> {
+    let h = conv::points(&hand_points, "hand_points")?;
+    let d = conv::points(&depth_points, "depth_points")?;
+    py.detach(|| g::depth::hand_width_scale(h, d)).py_err()
 }
 
 #[pyfunction]
