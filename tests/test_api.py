@@ -113,13 +113,22 @@ BAD_CALLS = {
     "threshold None": (lambda: geom.kabsch_ransac(P, P, threshold=None), "threshold"),
     "icp distance None": (lambda: geom.icp(P, P, max_correspondence_distance=None), "max_corr"),
     "vsd delta string": (
-        lambda: geom.vsd(POSES, POSES, CUBE_V, CUBE_F, np.ones((3, 4, 4)), np.ones((3, 4, 4), bool), K,
-                         delta="a"),
+        lambda: geom.vsd(
+            POSES,
+            POSES,
+            CUBE_V,
+            CUBE_F,
+            np.ones((3, 4, 4)),
+            np.ones((3, 4, 4), bool),
+            K,
+            delta="a",
+        ),
         "delta",
     ),
     "failure iou nan": (
-        lambda: geom.failure_rate(POSES, POSES, CUBE_V, np.ones((3, 4, 4), bool), K,
-                                  iou_threshold=np.nan),
+        lambda: geom.failure_rate(
+            POSES, POSES, CUBE_V, np.ones((3, 4, 4), bool), K, iou_threshold=np.nan
+        ),
         "iou_threshold",
     ),
     "kabsch overflow": (lambda: geom.kabsch(P * 1e160, P * 1e160), "P"),

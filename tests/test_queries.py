@@ -169,6 +169,7 @@ def test_contact_pairs_keep_pairs_exactly_at_the_threshold():
     tau = float(np.linalg.norm(q))
     cp = geom.contact_pairs(q[None, None], [np.zeros((1, 3))], np.eye(4)[None, None], tau)
     assert len(cp) == 1 and cp.distance[0] == tau
-    cp = geom.contact_pairs(q[None, None], [np.zeros((1, 3))], np.eye(4)[None, None],
-                            np.nextafter(tau, 0))
+    cp = geom.contact_pairs(
+        q[None, None], [np.zeros((1, 3))], np.eye(4)[None, None], np.nextafter(tau, 0)
+    )
     assert len(cp) == 0

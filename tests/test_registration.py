@@ -220,8 +220,13 @@ def test_icp_far_from_the_origin(rng):
         # The same problem moved away from the origin: T conjugated by the shift.
         Ts = shift @ T @ np.linalg.inv(shift)
         tgt = target + offset
-        res = geom.icp(transform(np.linalg.inv(Ts), tgt), tgt, max_correspondence_distance=0.05,
-                       tolerance=1e-12, max_iterations=100)
+        res = geom.icp(
+            transform(np.linalg.inv(Ts), tgt),
+            tgt,
+            max_correspondence_distance=0.05,
+            tolerance=1e-12,
+            max_iterations=100,
+        )
         assert res.converged, offset
         np.testing.assert_allclose(res.T[:3, :3], Ts[:3, :3], atol=1e-6)
         np.testing.assert_allclose(res.T[:3, 3], Ts[:3, 3], atol=1e-6 * max(1.0, offset))
