@@ -1,0 +1,293 @@
+"""Neural finger IK (DexMan §3.3): a 5-layer MLP per hand from the five fingertip positions in
+the wrist frame to the hand's finger joints, trained by supervised learning on forward
+kinematics samples of the robot hand within its joint limits.
+
+Coupled joints: J1 and J2 of the index, middle, ring and little fingers share one tendon on the
+real Shadow hand; samples draw them equal and the network predicts one value for both, so the
+hand has 18 independent finger values (22 joints).
+
+Training is deterministic for a seed on a given machine and thread count, takes well under a
+minute on two CPU cores with the defaults, and is cached: :meth:`NeuralIK.load_or_train` keeps
+the weights under ``$DEXMAN_CACHE_DIR`` (default ``~/.cache/dexman``) keyed by the robot
+description, the hand and the configuration, so it runs once per machine.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from dexman.errors import InvalidInputError
+from dexman.robot import KEYPOINTS, Robot
+
+__all__ = ["NeuralIK", "NeuralIKConfig", "cache_dir"]
+
+TIPS = slice(0, 5)  # the fingertips among robot.KEYPOINTS
+assert KEYPOINTS[TIPS] == ("thumb_tip", "index_tip", "middle_tip", "ring_tip", "little_tip")
+
+
+def cache_dir() -> Path:
+    """Where trained networks are kept: ``$DEXMAN_CACHE_DIR`` or ``~/.cache/dexman``."""
+    return Path(os.environ.get("DEXMAN_CACHE_DIR", Path.home() / ".cache" / "dexman"))
+
+
+@dataclass(frozen=True)
+class NeuralIKConfig:
+    """Network and training settings (the paper fixes the depth: five linear layers)."""
+
+    hidden: tuple[int, ...] = (256, 256, 256, 256)
+    samples: int = 200_000
+    """FK samples drawn uniformly within the joint limits (10% held out)."""
+    epochs: int = 40
+    batch_size: int = 1024
+    lr: float = 2e-3
+    seed: int = 0
+    threads: int = 2
+    """torch threads while training (fixed, so that training is reproducible)."""
+
+    def __post_init__(self) -> None:
+        if len(self.hidden) != 4 or any(int(h) <= 0 for h in self.hidden):
+            raise InvalidInputError(
+                f"hidden: expected 4 positive layer widths (5 linear layers), got {self.hidden}"
+            )
+        for name in ("samples", "epochs", "batch_size", "threads"):
+            if int(getattr(self, name)) <= 0:
+                raise InvalidInputError(f"{name}: must be positive, got {getattr(self, name)}")
+        if self.samples < 1000:
+            raise InvalidInputError(f"samples: at least 1000 are needed, got {self.samples}")
+        if not self.lr > 0:
+            raise InvalidInputError(f"lr: must be positive, got {self.lr}")
+
+
+@dataclass
+class _Layout:
+    """How the network's outputs map onto the hand's finger joints."""
+
+    joints: np.ndarray  # (22,) indices into q
+    free: np.ndarray  # (F,) positions within `joints` that the network predicts
+    tied: list[tuple[int, int]] = field(default_factory=list)  # (J1 position, J2 position)
+
+    @classmethod
+    def of(cls, robot: Robot, side: str) -> _Layout:
+        joints = robot.finger_joints(side)
+        names = [robot.joint_names[j] for j in joints]
+        pos = {n: i for i, n in enumerate(names)}
+        tied = []
+        for i, n in enumerate(names):
+            # <p>_FFJ1 follows <p>_FFJ2 (and so on); the thumb's joints are all free.
+            if n.endswith("J1") and n[:-1] + "2" in pos and n[-4:-2] in ("FF", "MF", "RF", "LF"):
+                tied.append((i, pos[n[:-1] + "2"]))
+        follower = {i for i, _ in tied}
+        free = np.array([i for i in range(len(names)) if i not in follower], dtype=np.int64)
+        return cls(joints, free, tied)
+
+    def expand(self, free_values: np.ndarray) -> np.ndarray:
+        """(N, F) network outputs → (N, 22) joint values."""
+        out = np.empty((len(free_values), len(self.joints)))
+        out[:, self.free] = free_values
+        for j1, j2 in self.tied:
+            out[:, j1] = out[:, j2]
+        return out
+
+
+class NeuralIK:
+    """The trained network of one hand (``side`` ``"left"`` or ``"right"``).
+
+    Call it with fingertip positions ``(N, 5, 3)`` in the robot's wrist frame (metres, thumb to
+    little finger) to get the hand's finger joints ``(N, 22)`` in ``robot.finger_joints(side)``
+    order, clipped to the limits.
+    """
+
+    def __init__(self, robot: Robot, side: str, net, stats: dict, config: NeuralIKConfig,
+                 report: dict) -> None:  # fmt: skip
+        self.robot = robot
+        self.side = side
+        self.net = net
+        self.stats = stats
+        self.config = config
+        self.report = report
+        """Held-out fingertip error after FK: ``tip_error_mm_mean``, ``tip_error_mm_p95``,
+        plus ``train_seconds``."""
+        self.layout = _Layout.of(robot, side)
+        self.joints = self.layout.joints
+        self._limits = robot.limits[self.joints]
+
+    # ------------------------------------------------------------------ data
+
+    @staticmethod
+    def tips_in_wrist(robot: Robot, side: str, q: np.ndarray) -> np.ndarray:
+        """Fingertip positions ``(N, 5, 3)`` of the ``side`` hand in its wrist frame."""
+        h = robot.hands.index(side)
+        tips = robot.keypoints(q).positions[:, h, TIPS]
+        W = robot.wrist_poses(q)[:, h]
+        return np.einsum("nji,nkj->nki", W[:, :3, :3], tips - W[:, None, :3, 3])
+
+    @staticmethod
+    def _samples(robot: Robot, side: str, n: int, rng: np.random.Generator):
+        layout = _Layout.of(robot, side)
+        lim = robot.limits[layout.joints]
+        free = rng.uniform(lim[layout.free, 0], lim[layout.free, 1], size=(n, len(layout.free)))
+        fingers = layout.expand(free)
+        q = np.tile(robot.neutral(), (n, 1))
+        q[:, layout.joints] = fingers
+        return NeuralIK.tips_in_wrist(robot, side, q), free, q
+
+    # ------------------------------------------------------------------ training
+
+    @classmethod
+    def train(cls, robot: Robot, side: str, config: NeuralIKConfig | None = None,
+              log=None) -> NeuralIK:  # fmt: skip
+        """Trains the network of one hand from scratch (see the module docstring)."""
+        import torch
+
+        config = config or NeuralIKConfig()
+        robot._hand(side)  # validates the side
+        t0 = time.perf_counter()
+        prev_threads = torch.get_num_threads()
+        torch.set_num_threads(config.threads)
+        try:
+            torch.manual_seed(config.seed)
+            rng = np.random.default_rng(config.seed)
+            x, y, _ = cls._samples(robot, side, config.samples, rng)
+            x = x.reshape(len(x), -1)
+            n_val = config.samples // 10
+            stats = {
+                "x_mean": x[n_val:].mean(0),
+                "x_std": x[n_val:].std(0) + 1e-6,
+                "y_mean": y[n_val:].mean(0),
+                "y_std": y[n_val:].std(0) + 1e-6,
+            }
+            xt = torch.tensor((x - stats["x_mean"]) / stats["x_std"], dtype=torch.float32)
+            yt = torch.tensor((y - stats["y_mean"]) / stats["y_std"], dtype=torch.float32)
+            net = _mlp(xt.shape[1], config.hidden, yt.shape[1])
+            opt = torch.optim.Adam(net.parameters(), lr=config.lr)
+            steps = config.epochs * ((len(xt) - n_val + config.batch_size - 1) // config.batch_size)
+            sched = torch.optim.lr_scheduler.OneCycleLR(opt, config.lr, total_steps=steps)
+            gen = torch.Generator().manual_seed(config.seed)
+            train_x, train_y = xt[n_val:], yt[n_val:]
+            for epoch in range(config.epochs):
+                perm = torch.randperm(len(train_x), generator=gen)
+                total = 0.0
+                for b in range(0, len(perm), config.batch_size):
+                    idx = perm[b : b + config.batch_size]
+                    loss = torch.nn.functional.mse_loss(net(train_x[idx]), train_y[idx])
+                    opt.zero_grad()
+                    loss.backward()
+                    opt.step()
+                    sched.step()
+                    total += loss.item() * len(idx)
+                if log is not None:
+                    log(f"neural IK {side} epoch {epoch + 1}/{config.epochs} "
+                        f"loss {total / len(train_x):.4f}")  # fmt: skip
+            net.eval()
+        finally:
+            torch.set_num_threads(prev_threads)
+        model = cls(robot, side, net, stats, config, {})
+        err = model.tip_error(x[:n_val].reshape(-1, 5, 3))
+        model.report = {
+            "tip_error_mm_mean": float(err.mean() * 1e3),
+            "tip_error_mm_p95": float(np.percentile(err, 95) * 1e3),
+            "train_seconds": time.perf_counter() - t0,
+            "held_out_samples": n_val,
+        }
+        return model
+
+    # ------------------------------------------------------------------ use
+
+    def __call__(self, tips: np.ndarray) -> np.ndarray:
+        import torch
+
+        t = np.asarray(tips, dtype=np.float64)
+        if t.ndim != 3 or t.shape[1:] != (5, 3):
+            raise InvalidInputError(f"tips: expected shape (N, 5, 3), got {np.shape(tips)}")
+        if not np.isfinite(t).all():
+            raise InvalidInputError("tips: contains NaN or inf")
+        x = (t.reshape(len(t), -1) - self.stats["x_mean"]) / self.stats["x_std"]
+        with torch.no_grad():
+            y = self.net(torch.tensor(x, dtype=torch.float32)).double().numpy()
+        free = y * self.stats["y_std"] + self.stats["y_mean"]
+        return np.clip(self.layout.expand(free), self._limits[:, 0], self._limits[:, 1])
+
+    def tip_error(self, tips: np.ndarray) -> np.ndarray:
+        """Distance ``(N, 5)`` (metres) between ``tips`` (wrist frame) and the fingertips the
+        predicted joints reach by FK."""
+        q = np.tile(self.robot.neutral(), (len(tips), 1))
+        q[:, self.joints] = self(tips)
+        return np.linalg.norm(self.tips_in_wrist(self.robot, self.side, q) - tips, axis=-1)
+
+    # ------------------------------------------------------------------ persistence
+
+    def save(self, path: str | os.PathLike) -> None:
+        """Writes the weights and metadata to ``path`` (a torch file), atomically."""
+        import torch
+
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(path.suffix + ".tmp")
+        torch.save(
+            {
+                "state_dict": self.net.state_dict(),
+                "stats": {k: v.tolist() for k, v in self.stats.items()},
+                "config": asdict(self.config),
+                "report": self.report,
+                "side": self.side,
+                "joint_names": [self.robot.joint_names[j] for j in self.joints],
+            },
+            tmp,
+        )
+        os.replace(tmp, path)
+
+    @classmethod
+    def load(cls, robot: Robot, path: str | os.PathLike) -> NeuralIK:
+        import torch
+
+        blob = torch.load(Path(path), map_location="cpu", weights_only=True)
+        config = NeuralIKConfig(**{**blob["config"], "hidden": tuple(blob["config"]["hidden"])})
+        side = blob["side"]
+        names = [robot.joint_names[j] for j in robot.finger_joints(side)]
+        if names != blob["joint_names"]:
+            raise InvalidInputError(f"{path}: trained for other finger joints than this robot's")
+        stats = {k: np.asarray(v) for k, v in blob["stats"].items()}
+        net = _mlp(len(stats["x_mean"]), config.hidden, len(stats["y_mean"]))
+        net.load_state_dict(blob["state_dict"])
+        net.eval()
+        return cls(robot, side, net, stats, config, blob["report"])
+
+    @classmethod
+    def load_or_train(cls, robot: Robot, side: str, config: NeuralIKConfig | None = None,
+                      log=None) -> NeuralIK:  # fmt: skip
+        """The cached network for this robot description, hand and config, trained (and
+        cached) if there is none yet."""
+        config = config or NeuralIKConfig()
+        desc = Path(robot.mjcf_path).read_bytes() if robot.mjcf_path else robot.name.encode()
+        key = hashlib.sha256(
+            desc + side.encode() + json.dumps(asdict(config), sort_keys=True).encode()
+        ).hexdigest()[:16]
+        path = cache_dir() / "neural_ik" / f"{robot.name}-{side}-{key}.pt"
+        if path.is_file():
+            try:
+                return cls.load(robot, path)
+            except Exception as exc:  # a truncated or stale cache entry: train again
+                if log is not None:
+                    log(f"neural IK cache {path} unreadable ({exc}); retraining")
+        model = cls.train(robot, side, config, log=log)
+        model.save(path)
+        return model
+
+
+def _mlp(n_in: int, hidden: tuple[int, ...], n_out: int):
+    import torch
+
+    layers: list = []
+    width = n_in
+    for h in hidden:
+        layers += [torch.nn.Linear(width, h), torch.nn.ELU()]
+        width = h
+    layers.append(torch.nn.Linear(width, n_out))
+    return torch.nn.Sequential(*layers)

@@ -1,0 +1,254 @@
+"""Human-to-robot motion retargeting (DexMan §3.3): wrists by IK, fingers by neural IK.
+
+Input: human hand keypoints in the simulator frame, ``(T, 2, 21, 3)`` metres, hands ordered
+``(left, right)``, joints in the 21-point MediaPipe/MANO order (wrist 0, MCPs 5/9/13/17, tips
+4/8/12/16/20); NaN marks a frame where a hand was not detected.
+
+1. Gaps are filled by linear interpolation in time (held constant before the first and after
+   the last detection).
+2. The human wrist frame: origin at the wrist, z from the wrist to the middle MCP (the fingers),
+   x across the knuckles towards the index side for the right hand and towards the little side
+   for the left (the robot's palm frames are mirror images), y = z × x (the back of the hand);
+   the palm side is -y, as on the robot. These frames are the IK targets of the robot wrists.
+3. Human fingertips are expressed in the human wrist frame and rescaled to the robot hand's
+   size by ``s = L_robot / L_human``, the wrist-to-middle-MCP length of the robot hand over the
+   median of the human's over the sequence; the neural IK maps them to finger joints.
+4. Arm joints by damped-least-squares IK along the trajectory, each frame warm-started from the
+   previous one; then every joint is smoothed in time with a Gaussian filter (``smoothing``
+   frames, 0 for none) and clipped to its limits.
+5. Forward kinematics of the result gives the per-frame errors stored in the reference.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from dataclasses import dataclass, fields
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from dexman import robot as robot_mod
+from dexman.errors import InvalidInputError
+from dexman.neural_ik import NeuralIK, NeuralIKConfig
+
+__all__ = ["Reference", "human_wrist_frames", "retarget"]
+
+WRIST, INDEX_MCP, MIDDLE_MCP, LITTLE_MCP = 0, 5, 9, 17
+TIPS = (4, 8, 12, 16, 20)
+
+
+@dataclass
+class Reference:
+    """A retargeted motion: the robot's reference trajectory and how well it follows the human.
+
+    Arrays are per frame ``T``; hands ``H`` in ``hands`` order; frames are the simulator's.
+    """
+
+    robot: str
+    fps: float
+    joint_names: list[str]
+    hands: tuple[str, ...]
+    q: np.ndarray
+    """``(T, dof)`` joint positions (radians)."""
+    wrist_targets: np.ndarray
+    """``(T, H, 4, 4)`` human wrist frames, the IK targets."""
+    tip_targets: np.ndarray
+    """``(T, H, 5, 3)`` human fingertips rescaled to the robot hand, placed on the targets."""
+    wrist_poses: np.ndarray
+    """``(T, H, 4, 4)`` robot wrist frames reached by ``q``."""
+    tip_positions: np.ndarray
+    """``(T, H, 5, 3)`` robot fingertips reached by ``q``."""
+    wrist_pos_error: np.ndarray
+    """``(T, H)`` metres."""
+    wrist_rot_error: np.ndarray
+    """``(T, H)`` radians."""
+    tip_error: np.ndarray
+    """``(T, H, 5)`` metres, robot fingertip to its target."""
+    ik_success: np.ndarray
+    """``(T,)`` bool: IK met its tolerance before smoothing."""
+    hand_scale: np.ndarray
+    """``(H,)`` robot/human hand length ratio applied to the fingertips."""
+    detected: np.ndarray
+    """``(T, H)`` bool: the hand was detected in that frame (others were interpolated)."""
+
+    _ARRAYS = (
+        "q", "wrist_targets", "tip_targets", "wrist_poses", "tip_positions", "wrist_pos_error",
+        "wrist_rot_error", "tip_error", "ik_success", "hand_scale", "detected",
+    )  # fmt: skip
+
+    def __len__(self) -> int:
+        return len(self.q)
+
+    def save(self, directory: str | os.PathLike) -> None:
+        """Writes ``reference.npz`` and ``reference.json`` into ``directory``, atomically."""
+        d = Path(directory)
+        d.mkdir(parents=True, exist_ok=True)
+        meta = {
+            "robot": self.robot,
+            "fps": self.fps,
+            "joint_names": self.joint_names,
+            "hands": list(self.hands),
+        }
+        with tempfile.NamedTemporaryFile(dir=d, suffix=".npz", delete=False) as f:
+            np.savez(f, **{k: getattr(self, k) for k in self._ARRAYS})
+        os.replace(f.name, d / "reference.npz")
+        tmp = d / "reference.json.tmp"
+        tmp.write_text(json.dumps(meta, indent=2))
+        os.replace(tmp, d / "reference.json")
+
+    @classmethod
+    def load(cls, directory: str | os.PathLike) -> Reference:
+        d = Path(directory)
+        try:
+            meta = json.loads((d / "reference.json").read_text())
+            with np.load(d / "reference.npz") as z:
+                arrays = {k: z[k] for k in cls._ARRAYS}
+        except (OSError, KeyError, ValueError) as exc:
+            raise InvalidInputError(f"{d}: not a saved Reference ({exc})") from exc
+        names = {f.name for f in fields(cls)}
+        return cls(
+            **{k: v for k, v in meta.items() if k in names and k != "hands"},
+            hands=tuple(meta["hands"]),
+            **arrays,
+        )
+
+
+def _fill_gaps(kp: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Linear interpolation over frames where a hand is NaN; ``(filled, detected (T, H))``."""
+    detected = np.isfinite(kp).all(axis=(2, 3))
+    out = kp.copy()
+    t = np.arange(len(kp))
+    for h in range(kp.shape[1]):
+        ok = detected[:, h]
+        if not ok.any():
+            raise InvalidInputError(f"hands: hand {h} is never detected (all NaN)")
+        if ok.all():
+            continue
+        flat = kp[ok, h].reshape(ok.sum(), -1)
+        out[:, h] = np.stack(
+            [np.interp(t, t[ok], flat[:, c]) for c in range(flat.shape[1])], axis=1
+        ).reshape(len(kp), 21, 3)
+    return out, detected
+
+
+def human_wrist_frames(keypoints: np.ndarray, sides: tuple[str, ...]) -> np.ndarray:
+    """Wrist frames ``(T, H, 4, 4)`` of human hands ``(T, H, 21, 3)`` (see the module docstring
+    for the axes). Raises when a hand is degenerate (wrist, knuckles on one point or line)."""
+    z = keypoints[:, :, MIDDLE_MCP] - keypoints[:, :, WRIST]
+    across = keypoints[:, :, INDEX_MCP] - keypoints[:, :, LITTLE_MCP]
+    sign = np.array([1.0 if s == "right" else -1.0 for s in sides])[None, :, None]
+    across = across * sign
+    zn = np.linalg.norm(z, axis=-1, keepdims=True)
+    if (zn < 1e-6).any():
+        raise InvalidInputError("hands: a wrist coincides with its middle MCP")
+    z = z / zn
+    x = across - np.sum(across * z, axis=-1, keepdims=True) * z
+    xn = np.linalg.norm(x, axis=-1, keepdims=True)
+    if (xn < 1e-6).any():
+        raise InvalidInputError("hands: knuckles in line with the wrist; no palm orientation")
+    x = x / xn
+    y = np.cross(z, x)
+    T = np.zeros((*keypoints.shape[:2], 4, 4))
+    T[..., :3, 0], T[..., :3, 1], T[..., :3, 2] = x, y, z
+    T[..., :3, 3] = keypoints[:, :, WRIST]
+    T[..., 3, 3] = 1.0
+    return T
+
+
+def _gaussian_smooth(x: np.ndarray, sigma: float) -> np.ndarray:
+    """Gaussian filter along axis 0 with edge values repeated (``sigma`` in frames)."""
+    if sigma <= 0 or len(x) < 2:
+        return x
+    r = int(np.ceil(3 * sigma))
+    k = np.exp(-0.5 * (np.arange(-r, r + 1) / sigma) ** 2)
+    k /= k.sum()
+    pad = np.concatenate([np.repeat(x[:1], r, 0), x, np.repeat(x[-1:], r, 0)])
+    return np.stack([np.convolve(pad[:, c], k, mode="valid") for c in range(x.shape[1])], axis=1)
+
+
+def retarget(
+    track: Any,
+    *,
+    fps: float | None = None,
+    robot: str | robot_mod.Robot = "g1_shadow",
+    smoothing: float = 1.0,
+    neural_ik: dict[str, NeuralIK] | None = None,
+    neural_ik_config: NeuralIKConfig | None = None,
+    log=None,
+) -> Reference:
+    """Retargets human hand motion to the robot (see the module docstring for each step).
+
+    Args:
+        track: ``(T, 2, 21, 3)`` human keypoints in the simulator frame, or an object with
+            such an attribute ``hands`` (and ``fps``), e.g. a perceived hand–object track.
+        fps: frame rate (default: ``track.fps``, else 30).
+        robot: a :class:`~dexman.robot.Robot` or a name/path for :func:`~dexman.robot.load`.
+        smoothing: Gaussian filter width in frames applied to the joint trajectory.
+        neural_ik: trained networks by side; by default the cached ones
+            (:meth:`NeuralIK.load_or_train`, trained on first use).
+    """
+    r = robot if isinstance(robot, robot_mod.Robot) else robot_mod.load(robot)
+    kp = getattr(track, "hands", track)
+    fps = float(fps if fps is not None else getattr(track, "fps", 30.0))
+    kp = np.asarray(kp, dtype=np.float64)
+    if kp.ndim != 4 or kp.shape[1:] != (2, 21, 3) or len(kp) == 0:
+        raise InvalidInputError(f"hands: expected shape (T, 2, 21, 3), got {kp.shape}")
+    if not fps > 0:
+        raise InvalidInputError(f"fps: must be positive, got {fps}")
+    if np.isinf(kp).any():
+        raise InvalidInputError("hands: contains inf (use NaN for frames without a detection)")
+    if r.hands != robot_mod.HANDS:
+        raise InvalidInputError(f"robot: needs both hands {robot_mod.HANDS}, has {r.hands}")
+    kp, detected = _fill_gaps(kp)
+    sides = r.hands
+    targets = human_wrist_frames(kp, sides)
+
+    # Fingers: human tips in the human wrist frame, rescaled, through the neural IK.
+    q_neutral = r.neutral()
+    wrist0 = r.wrist_poses(q_neutral)
+    mcp0 = r.keypoints(q_neutral).positions[:, robot_mod.KEYPOINTS.index("middle_mcp")]
+    robot_len = np.linalg.norm(mcp0 - wrist0[:, :3, 3], axis=-1)
+    human_len = np.median(np.linalg.norm(kp[:, :, MIDDLE_MCP] - kp[:, :, WRIST], axis=-1), 0)
+    scale = robot_len / human_len
+    tips_local = (
+        np.einsum("thji,thkj->thki", targets[..., :3, :3], kp[:, :, TIPS] - kp[:, :, None, WRIST])
+        * scale[None, :, None, None]
+    )
+    tip_targets = (
+        np.einsum("thij,thkj->thki", targets[..., :3, :3], tips_local) + targets[..., None, :3, 3]
+    )
+    nets = neural_ik or {s: NeuralIK.load_or_train(r, s, neural_ik_config, log=log) for s in sides}
+    q = np.tile(q_neutral, (len(kp), 1))
+    for h, s in enumerate(sides):
+        q[:, nets[s].joints] = nets[s](tips_local[:, h])
+
+    # Arms: IK along the trajectory, fingers carried along.
+    ik = r.ik(targets, q[0], trajectory=True)
+    arm = np.r_[tuple(r.arm_joints(s) for s in sides)]
+    q[:, arm] = ik.q[:, arm]
+    q = np.clip(_gaussian_smooth(q, smoothing), r.limits[:, 0], r.limits[:, 1])
+
+    wrist_poses = r.wrist_poses(q)
+    tips = r.keypoints(q).positions[:, :, :5]
+    rel = np.einsum("thji,thjk->thik", targets[..., :3, :3], wrist_poses[..., :3, :3])
+    cos = np.clip((np.trace(rel, axis1=-2, axis2=-1) - 1) / 2, -1, 1)
+    return Reference(
+        robot=r.name,
+        fps=fps,
+        joint_names=list(r.joint_names),
+        hands=sides,
+        q=q,
+        wrist_targets=targets,
+        tip_targets=tip_targets,
+        wrist_poses=wrist_poses,
+        tip_positions=tips,
+        wrist_pos_error=np.linalg.norm(wrist_poses[..., :3, 3] - targets[..., :3, 3], axis=-1),
+        wrist_rot_error=np.arccos(cos),
+        tip_error=np.linalg.norm(tips - tip_targets, axis=-1),
+        ik_success=ik.success,
+        hand_scale=scale,
+        detected=detected,
+    )
