@@ -1,0 +1,170 @@
+"""Neural finger IK and retargeting: learning, determinism, caching, the human wrist frame,
+and a retargeted synthetic motion with its saved Reference."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+pytest.importorskip("torch")
+
+from dexman import robot
+from dexman.errors import InvalidInputError
+from dexman.neural_ik import NeuralIK, NeuralIKConfig
+from dexman.retarget import Reference, human_wrist_frames, retarget
+
+SMALL = NeuralIKConfig(samples=30_000, epochs=8)
+
+
+@pytest.fixture(scope="module")
+def g1():
+    return robot.load("g1_shadow")
+
+
+@pytest.fixture(scope="module")
+def nets(g1):
+    return {s: NeuralIK.train(g1, s, SMALL) for s in g1.hands}
+
+
+def test_config_is_validated():
+    with pytest.raises(InvalidInputError, match="hidden"):
+        NeuralIKConfig(hidden=(64, 64))
+    with pytest.raises(InvalidInputError, match="samples"):
+        NeuralIKConfig(samples=10)
+    with pytest.raises(InvalidInputError, match="lr"):
+        NeuralIKConfig(lr=0.0)
+
+
+def test_network_learns_the_hand(g1, nets):
+    rng = np.random.default_rng(7)
+    for side, net in nets.items():
+        assert len(net.joints) == 22
+        tips = NeuralIK._samples(g1, side, 2000, rng)[0]
+        err = net.tip_error(tips)
+        # Against always answering the mean configuration of the training data.
+        q = np.tile(g1.neutral(), (len(tips), 1))
+        q[:, net.joints] = net.layout.expand(np.tile(net.stats["y_mean"], (len(tips), 1)))
+        base = np.linalg.norm(NeuralIK.tips_in_wrist(g1, side, q) - tips, axis=-1)
+        assert err.mean() < 0.35 * base.mean(), (side, err.mean(), base.mean())
+        assert net.report["tip_error_mm_mean"] < 8.0
+        assert net.report["tip_error_mm_p95"] > net.report["tip_error_mm_mean"]
+        # Coupled joints come out equal, and within limits.
+        out = net(tips[:50])
+        for j1, j2 in net.layout.tied:
+            np.testing.assert_array_equal(out[:, j1], out[:, j2])
+        lim = g1.limits[net.joints]
+        assert np.all(out >= lim[:, 0]) and np.all(out <= lim[:, 1])
+
+
+def test_training_is_deterministic_and_cached(g1, tmp_path, monkeypatch):
+    tiny = NeuralIKConfig(samples=4000, epochs=2, seed=3)
+    a = NeuralIK.train(g1, "right", tiny)
+    b = NeuralIK.train(g1, "right", tiny)
+    for pa, pb in zip(a.net.parameters(), b.net.parameters(), strict=True):
+        assert np.array_equal(pa.detach().numpy(), pb.detach().numpy())
+    monkeypatch.setenv("DEXMAN_CACHE_DIR", str(tmp_path))
+    c = NeuralIK.load_or_train(g1, "right", tiny)
+    files = list((tmp_path / "neural_ik").glob("*.pt"))
+    assert len(files) == 1
+    d = NeuralIK.load_or_train(g1, "right", tiny)  # from the cache this time
+    tips = NeuralIK._samples(g1, "right", 10, np.random.default_rng(0))[0]
+    np.testing.assert_array_equal(c(tips), d(tips))
+    np.testing.assert_array_equal(a(tips), d(tips))
+    assert d.report == c.report
+    files[0].write_bytes(b"garbage")  # a broken cache entry is retrained, not fatal
+    e = NeuralIK.load_or_train(g1, "right", tiny)
+    np.testing.assert_array_equal(a(tips), e(tips))
+
+
+def test_network_rejects_bad_tips(nets):
+    with pytest.raises(InvalidInputError, match="tips"):
+        nets["right"](np.zeros((3, 4, 3)))
+    with pytest.raises(InvalidInputError, match="tips"):
+        nets["right"](np.full((1, 5, 3), np.nan))
+
+
+def canonical_hand(side: str) -> np.ndarray:
+    """21 keypoints of a flat hand: wrist at 0, fingers along +z, back of the hand +y, index
+    on +x for the right hand (-x for the left)."""
+    sx = 1.0 if side == "right" else -1.0
+    kp = np.zeros((21, 3))
+    for f, x in enumerate((0.04, 0.02, 0.0, -0.02, -0.04)):  # thumb .. little
+        for k in range(4):
+            kp[1 + 4 * f + k] = [sx * x, 0.0, 0.09 + 0.02 * k if f else 0.03 + 0.02 * k]
+    return kp
+
+
+def test_human_wrist_frame_by_hand():
+    kp = np.stack([canonical_hand("left"), canonical_hand("right")])[None]
+    T = human_wrist_frames(kp, ("left", "right"))
+    np.testing.assert_allclose(T[0, 0], np.eye(4), atol=1e-12)
+    np.testing.assert_allclose(T[0, 1], np.eye(4), atol=1e-12)
+    bad = kp.copy()
+    bad[0, 1, 9] = bad[0, 1, 0]
+    with pytest.raises(InvalidInputError, match="middle MCP"):
+        human_wrist_frames(bad, ("left", "right"))
+
+
+def synthetic_human(g1, T=45):
+    """A robot motion turned into 'human' keypoints (the robot's own hand points)."""
+    s = np.linspace(0, 1, T)[:, None]
+    q = np.tile(g1.neutral(), (T, 1))
+    arm = np.r_[g1.arm_joints("left"), g1.arm_joints("right")]
+    q[:, arm] = s * np.tile([-0.5, 0.3, 0.2, 0.8, 0.1, -0.2, 0.1], 2)
+    for side in g1.hands:
+        fj = g1.finger_joints(side)
+        q[:, fj] = s * 0.4 * (g1.limits[fj, 0] + g1.limits[fj, 1])
+    W, K = g1.wrist_poses(q), g1.keypoints(q).positions
+    hands = np.repeat(W[:, :, None, :3, 3], 21, axis=2)
+    for i, k in enumerate((4, 8, 12, 16, 20, 5, 9, 13, 17)):
+        hands[:, :, k] = K[:, :, i]
+    return hands, q
+
+
+def test_retarget_a_synthetic_motion(g1, nets, tmp_path):
+    hands, _ = synthetic_human(g1)
+    hands[10:14, 0] = np.nan  # the left hand lost for four frames
+    ref = retarget(hands, fps=30, robot=g1, neural_ik=nets)
+    assert len(ref) == 45 and ref.q.shape == (45, g1.dof)
+    assert ref.detected[:, 1].all() and not ref.detected[10:14, 0].any()
+    assert ref.ik_success.all()
+    assert ref.wrist_pos_error.max() < 5e-3 and ref.wrist_rot_error.max() < 0.03
+    assert np.median(ref.tip_error) < 0.02
+    np.testing.assert_allclose(ref.hand_scale, 1.0, rtol=0.05)
+    assert np.all(ref.q >= g1.limits[:, 0]) and np.all(ref.q <= g1.limits[:, 1])
+    # The stored robot poses are the FK of the stored joints.
+    np.testing.assert_allclose(ref.wrist_poses, g1.wrist_poses(ref.q), atol=1e-12)
+    ref.save(tmp_path / "ref")
+    back = Reference.load(tmp_path / "ref")
+    for name in Reference._ARRAYS:
+        np.testing.assert_array_equal(getattr(back, name), getattr(ref, name))
+    assert back.joint_names == ref.joint_names and back.hands == ref.hands
+    assert back.fps == 30
+
+
+def test_retarget_rescales_a_larger_human_hand(g1, nets):
+    hands, _ = synthetic_human(g1, T=5)
+    big = hands.copy()
+    big = hands[:, :, :1] + 1.3 * (hands - hands[:, :, :1])  # the same hand, 30% larger
+    ref = retarget(big, fps=30, robot=g1, neural_ik=nets, smoothing=0)
+    np.testing.assert_allclose(ref.hand_scale, 1 / 1.3, rtol=1e-6)
+    small = retarget(hands, fps=30, robot=g1, neural_ik=nets, smoothing=0)
+    np.testing.assert_allclose(ref.q, small.q, atol=1e-6)
+
+
+def test_retarget_rejects_bad_tracks(g1, nets, tmp_path):
+    hands, _ = synthetic_human(g1, T=5)
+    with pytest.raises(InvalidInputError, match="shape"):
+        retarget(hands[:, :1], robot=g1, neural_ik=nets)
+    gone = hands.copy()
+    gone[:, 1] = np.nan
+    with pytest.raises(InvalidInputError, match="never detected"):
+        retarget(gone, robot=g1, neural_ik=nets)
+    inf = hands.copy()
+    inf[0, 0, 0, 0] = np.inf
+    with pytest.raises(InvalidInputError, match="inf"):
+        retarget(inf, robot=g1, neural_ik=nets)
+    with pytest.raises(InvalidInputError, match="fps"):
+        retarget(hands, fps=0, robot=g1, neural_ik=nets)
+    with pytest.raises(InvalidInputError, match="Reference"):
+        Reference.load(tmp_path)
