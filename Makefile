@@ -28,6 +28,7 @@ test-python: $(STAMP)
 
 bench: $(STAMP)
 	$(PY) benchmarks/geom.py --quick
+	$(PY) benchmarks/kinematics.py --quick
 
 lint: $(STAMP)
 	cargo fmt --all --check
