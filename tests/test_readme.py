@@ -13,8 +13,9 @@ def test_readme_python_example_runs(capsys):
     assert blocks, "the README has no Python example"
     for code in blocks:
         exec(compile(code, str(README), "exec"), {})
-    out = capsys.readouterr().out
-    assert out.strip().splitlines()[-1] == "1.0"  # the example's AUC of a perfect trajectory
+    out = capsys.readouterr().out.strip().splitlines()
+    assert "1.0" in out  # the geometry example's AUC of a perfect trajectory
+    assert out[-1] == "[ True] True"  # the robot example's IK
 
 
 def test_readme_starts_with_the_two_commands():

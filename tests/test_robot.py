@@ -27,6 +27,17 @@ def random_q(r, rng, n):
     return rng.uniform(r.limits[:, 0], r.limits[:, 1], size=(n, r.dof))
 
 
+def test_description_is_the_generators_output(g1):
+    import importlib.util
+    from pathlib import Path
+
+    gen = Path(__file__).resolve().parents[1] / "tools" / "gen_g1_shadow.py"
+    spec = importlib.util.spec_from_file_location("gen_g1_shadow", gen)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    assert g1.mjcf_path.read_text() == mod.render(), "run: python tools/gen_g1_shadow.py"
+
+
 def test_description_matches_what_mujoco_compiles(g1, mj):
     m, _ = mj
     assert g1.dof == m.nq == 58

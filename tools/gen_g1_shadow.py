@@ -71,41 +71,118 @@ class W:
 # (body, pos, quat or None, inertial (pos, quat, mass, diaginertia), joint axis, range,
 #  collision geoms) for the left arm; the right arm mirrors y (see mirror_arm).
 ARM = [
-    ("shoulder_pitch", (0.0039563, 0.10022, 0.24778), (0.990264, 0.139201, 1.38722e-05, -9.86868e-05),
-     ((0, 0.035892, -0.011628), (0.654152, 0.0130458, -0.326267, 0.68225), 0.718,
-      (0.000465864, 0.000432842, 0.000406394)),
-     (0, 1, 0), (-3.0892, 2.6704),
-     [dict(type="cylinder", size=v(0.03, 0.025), pos=v(0, 0.04, -0.01), quat=v(0.707107, 0, 0.707107, 0))]),
-    ("shoulder_roll", (0, 0.038, -0.013831), (0.990268, -0.139172, 0, 0),
-     ((-0.000227, 0.00727, -0.063243), (0.701256, -0.0196223, -0.00710317, 0.712604), 0.643,
-      (0.000691311, 0.000618011, 0.000388977)),
-     (1, 0, 0), (-1.5882, 2.2515),
-     [dict(type="cylinder", size=v(0.03, 0.015), pos=v(-0.004, 0.006, -0.053))]),
-    ("shoulder_yaw", (0, 0.00624, -0.1032), None,
-     ((0.010773, -0.002949, -0.072009), (0.716879, -0.0964829, -0.0679942, 0.687134), 0.734,
-      (0.00106187, 0.00103217, 0.000400661)),
-     (0, 0, 1), (-2.618, 2.618),
-     [dict(type="capsule", size=v(0.03), fromto=v(0, 0, -0.02, 0.012, 0, -0.075))]),
-    ("elbow", (0.015783, 0, -0.080518), None,
-     ((0.064956, 0.004454, -0.010062), (0.541765, 0.636132, 0.388821, 0.388129), 0.6,
-      (0.000443035, 0.000421612, 0.000259353)),
-     (0, 1, 0), (-1.0472, 2.0944),
-     [dict(type="capsule", size=v(0.028), fromto=v(0.02, 0, -0.004, 0.085, 0, -0.01))]),
-    ("wrist_roll", (0.1, 0.00188791, -0.01), None,
-     ((0.0171394, 0.000537591, 4.8864e-07), (0.575338, 0.411667, -0.574906, 0.411094), 0.085445,
-      (5.48211e-05, 4.96646e-05, 3.57798e-05)),
-     (1, 0, 0), (-1.97222, 1.97222),
-     [dict(type="capsule", size=v(0.025), fromto=v(0, 0, 0, 0.03, 0, 0))]),
-    ("wrist_pitch", (0.038, 0, 0), None,
-     ((0.0229999, -0.00111685, -0.00111658), (0.249998, 0.661363, 0.293036, 0.643608), 0.48405,
-      (0.000430353, 0.000429873, 0.000164648)),
-     (0, 1, 0), (-1.61443, 1.61443),
-     [dict(type="capsule", size=v(0.025), fromto=v(0, 0, 0, 0.04, 0, 0))]),
-    ("wrist_yaw", (0.046, 0, 0), None,
-     ((0.0708244, 0.000191745, 0.00161742), (0.510571, 0.526295, 0.468078, 0.493188), 0.254576,
-      (0.000646113, 0.000559993, 0.000147566)),
-     (0, 0, 1), (-1.61443, 1.61443),
-     [dict(type="cylinder", size=v(0.025, 0.012), pos=v(0.03, 0, 0), quat=v(0.707107, 0, 0.707107, 0))]),
+    (
+        "shoulder_pitch",
+        (0.0039563, 0.10022, 0.24778),
+        (0.990264, 0.139201, 1.38722e-05, -9.86868e-05),
+        (
+            (0, 0.035892, -0.011628),
+            (0.654152, 0.0130458, -0.326267, 0.68225),
+            0.718,
+            (0.000465864, 0.000432842, 0.000406394),
+        ),
+        (0, 1, 0),
+        (-3.0892, 2.6704),
+        [
+            dict(
+                type="cylinder",
+                size=v(0.03, 0.025),
+                pos=v(0, 0.04, -0.01),
+                quat=v(0.707107, 0, 0.707107, 0),
+            )
+        ],
+    ),
+    (
+        "shoulder_roll",
+        (0, 0.038, -0.013831),
+        (0.990268, -0.139172, 0, 0),
+        (
+            (-0.000227, 0.00727, -0.063243),
+            (0.701256, -0.0196223, -0.00710317, 0.712604),
+            0.643,
+            (0.000691311, 0.000618011, 0.000388977),
+        ),
+        (1, 0, 0),
+        (-1.5882, 2.2515),
+        [dict(type="cylinder", size=v(0.03, 0.015), pos=v(-0.004, 0.006, -0.053))],
+    ),
+    (
+        "shoulder_yaw",
+        (0, 0.00624, -0.1032),
+        None,
+        (
+            (0.010773, -0.002949, -0.072009),
+            (0.716879, -0.0964829, -0.0679942, 0.687134),
+            0.734,
+            (0.00106187, 0.00103217, 0.000400661),
+        ),
+        (0, 0, 1),
+        (-2.618, 2.618),
+        [dict(type="capsule", size=v(0.03), fromto=v(0, 0, -0.02, 0.012, 0, -0.075))],
+    ),
+    (
+        "elbow",
+        (0.015783, 0, -0.080518),
+        None,
+        (
+            (0.064956, 0.004454, -0.010062),
+            (0.541765, 0.636132, 0.388821, 0.388129),
+            0.6,
+            (0.000443035, 0.000421612, 0.000259353),
+        ),
+        (0, 1, 0),
+        (-1.0472, 2.0944),
+        [dict(type="capsule", size=v(0.028), fromto=v(0.02, 0, -0.004, 0.085, 0, -0.01))],
+    ),
+    (
+        "wrist_roll",
+        (0.1, 0.00188791, -0.01),
+        None,
+        (
+            (0.0171394, 0.000537591, 4.8864e-07),
+            (0.575338, 0.411667, -0.574906, 0.411094),
+            0.085445,
+            (5.48211e-05, 4.96646e-05, 3.57798e-05),
+        ),
+        (1, 0, 0),
+        (-1.97222, 1.97222),
+        [dict(type="capsule", size=v(0.025), fromto=v(0, 0, 0, 0.03, 0, 0))],
+    ),
+    (
+        "wrist_pitch",
+        (0.038, 0, 0),
+        None,
+        (
+            (0.0229999, -0.00111685, -0.00111658),
+            (0.249998, 0.661363, 0.293036, 0.643608),
+            0.48405,
+            (0.000430353, 0.000429873, 0.000164648),
+        ),
+        (0, 1, 0),
+        (-1.61443, 1.61443),
+        [dict(type="capsule", size=v(0.025), fromto=v(0, 0, 0, 0.04, 0, 0))],
+    ),
+    (
+        "wrist_yaw",
+        (0.046, 0, 0),
+        None,
+        (
+            (0.0708244, 0.000191745, 0.00161742),
+            (0.510571, 0.526295, 0.468078, 0.493188),
+            0.254576,
+            (0.000646113, 0.000559993, 0.000147566),
+        ),
+        (0, 0, 1),
+        (-1.61443, 1.61443),
+        [
+            dict(
+                type="cylinder",
+                size=v(0.025, 0.012),
+                pos=v(0.03, 0, 0),
+                quat=v(0.707107, 0, 0.707107, 0),
+            )
+        ],
+    ),
 ]
 
 # Right-arm joint ranges that are not the left's mirror image (roll joints flip sign).
@@ -175,19 +252,41 @@ def hand(w: W, side: str) -> None:
         w.tag("inertial", pos=m(*pos), quat=v(*q), mass=v(mass), diaginertia=v(*diag))
 
     def hinge(name, ax, rng):
-        w.tag("joint", name=f"{p}_{name}", type="hinge", axis=ax, range=v(*rng),
-              damping="0.05", armature="0.0002", frictionloss="0.01")
+        w.tag(
+            "joint",
+            name=f"{p}_{name}",
+            type="hinge",
+            axis=ax,
+            range=v(*rng),
+            damping="0.05",
+            armature="0.0002",
+            frictionloss="0.01",
+        )
 
     def geom(**g):
         g = dict(g)
         if "pos" in g:
             g["pos"] = m(*g["pos"])
-        w.tag("geom", contype="1", conaffinity="1", condim="4", friction="4.0 0.005 0.0001",
-              rgba="0.2 0.2 0.2 1", **{k: (v(*x) if isinstance(x, tuple) else x) for k, x in g.items()})
+        attrs = {k: (v(*x) if isinstance(x, tuple) else x) for k, x in g.items()}
+        w.tag(
+            "geom",
+            contype="1",
+            conaffinity="1",
+            condim="4",
+            friction="4.0 0.005 0.0001",
+            rgba="0.2 0.2 0.2 1",
+            **attrs,
+        )
 
     def keypoint(name, pos, zaxis):
-        w.tag("site", name=f"{p}_{name}", pos=m(*pos), zaxis=m(*zaxis), size="0.004",
-              rgba="1 0.3 0.1 1")
+        w.tag(
+            "site",
+            name=f"{p}_{name}",
+            pos=m(*pos),
+            zaxis=m(*zaxis),
+            size="0.004",
+            rgba="1 0.3 0.1 1",
+        )
 
     # Palm frame in the wrist_yaw_link: fingers +x, palm facing the midline, thumb up.
     quat = (1, 0, 1, 0) if side == "left" else (0, 1, 0, 1)
@@ -200,16 +299,22 @@ def hand(w: W, side: str) -> None:
     geom(type="box", size=v(0.0105, 0.0135, 0.012), pos=(0.0315, -0.0085, 0.001))
     geom(type="box", size=v(0.009, 0.012, 0.002), pos=(0.011, 0, 0.089))
     geom(type="box", size=v(0.01, 0.012, 0.02), pos=(-0.03, 0, 0.009))
-    for name, kpos, kaxis in FINGERS:
-        keypoint(f"{ {'FF': 'index', 'MF': 'middle', 'RF': 'ring'}[name] }_mcp",
-                 (kpos[0], MCP_OFFSET_Y, kpos[2] - 0.008), (0, -1, 0))
+    for name, kpos, _ in FINGERS:
+        keypoint(
+            f"{ {'FF': 'index', 'MF': 'middle', 'RF': 'ring'}[name] }_mcp",
+            (kpos[0], MCP_OFFSET_Y, kpos[2] - 0.008),
+            (0, -1, 0),
+        )
     for name, kpos, kaxis in FINGERS:
         finger(w, p, name, kpos, kaxis, m, axis, inertial, hinge, geom, keypoint, side)
     # Little finger: metacarpal (LFJ5) then a finger like the others.
     w.open("body", name=f"{p}_lfmetacarpal", pos=m(-0.033, 0, 0.02071))
     inertial(((0, 0, 0.04), (1, 0, 0, 1), 0.03, (1.638e-05, 1.45e-05, 4.272e-06)))
-    hinge("LFJ5", axis((0.573576, 0, 0.819152)) if side == "right" else v(0.573576, 0, -0.819152),
-          (0, 0.785398))
+    hinge(
+        "LFJ5",
+        axis((0.573576, 0, 0.819152)) if side == "right" else v(0.573576, 0, -0.819152),
+        (0, 0.785398),
+    )
     geom(type="box", size=v(0.011, 0.012, 0.025), pos=(0.002, 0, 0.033))
     keypoint("little_mcp", (0, MCP_OFFSET_Y, 0.06579 - 0.008), (0, -1, 0))
     finger(w, p, "LF", (0, 0, 0.06579), (0, 1, 0), m, axis, inertial, hinge, geom, keypoint, side)
@@ -284,8 +389,16 @@ def arm(w: W, side: str) -> None:
             attrs["quat"] = v(*quat)
         w.open("body", **attrs)
         w.tag("inertial", pos=v(*ipos), quat=v(*iquat), mass=v(mass), diaginertia=v(*diag))
-        w.tag("joint", name=f"{side}_{name}_joint", type="hinge", axis=v(*ax), range=v(*rng),
-              damping="1", armature="0.01", frictionloss="0.3")
+        w.tag(
+            "joint",
+            name=f"{side}_{name}_joint",
+            type="hinge",
+            axis=v(*ax),
+            range=v(*rng),
+            damping="1",
+            armature="0.01",
+            frictionloss="0.3",
+        )
         for g in geoms:
             w.tag("geom", contype="1", conaffinity="1", rgba="0.7 0.7 0.7 1", **g)
     hand(w, side)
@@ -308,36 +421,70 @@ def actuators(w: W) -> None:
             if f == "LF":
                 w.tag("position", name=f"{p}_A_LFJ5", joint=f"{p}_LFJ5", kp="1", inheritrange="1")
             for j in ("J4", "J3"):
-                w.tag("position", name=f"{p}_A_{f}{j}", joint=f"{p}_{f}{j}", kp="1",
-                      inheritrange="1")
-            w.tag("position", name=f"{p}_A_{f}J0", tendon=f"{p}_{f}J0", kp="0.5",
-                  ctrlrange="0 3.1415")
+                w.tag(
+                    "position", name=f"{p}_A_{f}{j}", joint=f"{p}_{f}{j}", kp="1", inheritrange="1"
+                )
+            w.tag(
+                "position", name=f"{p}_A_{f}J0", tendon=f"{p}_{f}J0", kp="0.5", ctrlrange="0 3.1415"
+            )
         for j, kp in (("THJ5", 0.4), ("THJ4", 1.0), ("THJ3", 0.5), ("THJ2", 1.5), ("THJ1", 1.0)):
             w.tag("position", name=f"{p}_A_{j}", joint=f"{p}_{j}", kp=v(kp), inheritrange="1")
     w.close("actuator")
 
 
-def main() -> None:
+def render() -> str:
+    """The MJCF text."""
     w = W()
     w.open("mujoco", model="g1_shadow")
     w.tag("compiler", angle="radian", autolimits="true")
-    w.tag("option", timestep="0.008333333", integrator="implicitfast", cone="elliptic",
-          impratio="10")
+    w.tag(
+        "option", timestep="0.008333333", integrator="implicitfast", cone="elliptic", impratio="10"
+    )
     w.open("worldbody")
     w.open("body", name="pelvis", pos=v(0, 0, 0.793))
-    w.tag("inertial", pos=v(0, 0, -0.07605), quat=v(1, 0, -0.000399148, 0), mass="3.813",
-          diaginertia=v(0.010549, 0.0093089, 0.0079184))
-    w.tag("geom", type="box", size=v(0.07, 0.11, 0.05), pos=v(0, 0, -0.06), contype="1",
-          conaffinity="1", rgba="0.2 0.2 0.2 1")
+    w.tag(
+        "inertial",
+        pos=v(0, 0, -0.07605),
+        quat=v(1, 0, -0.000399148, 0),
+        mass="3.813",
+        diaginertia=v(0.010549, 0.0093089, 0.0079184),
+    )
+    w.tag(
+        "geom",
+        type="box",
+        size=v(0.07, 0.11, 0.05),
+        pos=v(0, 0, -0.06),
+        contype="1",
+        conaffinity="1",
+        rgba="0.2 0.2 0.2 1",
+    )
     # Waist locked: torso_link sits where waist yaw/roll/pitch = 0 put it.
     w.open("body", name="torso_link", pos=v(-0.0039635, 0, 0.044))
-    w.tag("inertial", pos=v(0.00203158, 0.000339683, 0.184568),
-          quat=v(0.999803, -6.03319e-05, 0.0198256, 0.00131986), mass="7.818",
-          diaginertia=v(0.121847, 0.109825, 0.0273735))
-    w.tag("geom", type="box", size=v(0.07, 0.1, 0.13), pos=v(0.0, 0, 0.16), contype="1",
-          conaffinity="1", rgba="0.7 0.7 0.7 1")
-    w.tag("geom", type="sphere", size=v(0.07), pos=v(0.01, 0, 0.42), contype="1",
-          conaffinity="1", rgba="0.2 0.2 0.2 1")
+    w.tag(
+        "inertial",
+        pos=v(0.00203158, 0.000339683, 0.184568),
+        quat=v(0.999803, -6.03319e-05, 0.0198256, 0.00131986),
+        mass="7.818",
+        diaginertia=v(0.121847, 0.109825, 0.0273735),
+    )
+    w.tag(
+        "geom",
+        type="box",
+        size=v(0.07, 0.1, 0.13),
+        pos=v(0.0, 0, 0.16),
+        contype="1",
+        conaffinity="1",
+        rgba="0.7 0.7 0.7 1",
+    )
+    w.tag(
+        "geom",
+        type="sphere",
+        size=v(0.07),
+        pos=v(0.01, 0, 0.42),
+        contype="1",
+        conaffinity="1",
+        rgba="0.2 0.2 0.2 1",
+    )
     for side in ("left", "right"):
         arm(w, side)
     w.close("body")
@@ -359,7 +506,11 @@ def main() -> None:
     w.close("tendon")
     actuators(w)
     w.close("mujoco")
-    OUT.write_text(HEADER + "\n".join(w.lines) + "\n")
+    return HEADER + "\n".join(w.lines) + "\n"
+
+
+def main() -> None:
+    OUT.write_text(render())
     print(f"wrote {OUT}")
 
 
