@@ -11,11 +11,8 @@ which gives the ``*_speedup_same_threads`` keys.
 
 from __future__ import annotations
 
-import argparse
-import json
 import os
 import platform
-import time
 from pathlib import Path
 
 import numpy as np
@@ -24,17 +21,9 @@ from scipy.spatial.transform import Rotation
 
 from dexman import geom
 
+from _common import best_of, main
+
 YCB = Path(__file__).resolve().parents[2] / "shared" / "assets" / "ycb"
-
-
-def best_of(fn, repeats):
-    """(best wall time in seconds, last result)."""
-    best, out = float("inf"), None
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        out = fn()
-        best = min(best, time.perf_counter() - t0)
-    return best, out
 
 
 def versus_scipy(res, name, ours, peer, threads, repeats, peer_repeats=None):
@@ -244,18 +233,5 @@ def run(quick: bool) -> dict:
     return res
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="fewer repeats, fewer mesh queries")
-    ap.add_argument("--json", action="store_true", help="print one JSON object")
-    args = ap.parse_args()
-    res = run(args.quick)
-    if args.json:
-        print(json.dumps(res, indent=2))
-        return
-    for k, v in res.items():
-        print(f"{k:40s} {v:.4g}" if isinstance(v, float) else f"{k:40s} {v}")
-
-
 if __name__ == "__main__":
-    main()
+    main(run, __doc__)

@@ -12,9 +12,6 @@ cached, see dexman.neural_ik).
 
 from __future__ import annotations
 
-import argparse
-import json
-import time
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
@@ -22,14 +19,7 @@ import numpy as np
 from dexman import robot
 from dexman.geom import get_num_threads
 
-
-def best_of(fn, repeats):
-    best, out = float("inf"), None
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        out = fn()
-        best = min(best, time.perf_counter() - t0)
-    return best, out
+from _common import best_of, main
 
 
 def mujoco_fk(m, datas, Q):
@@ -136,18 +126,5 @@ def run(quick: bool) -> dict:
     return res
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="fewer configurations and targets")
-    ap.add_argument("--json", action="store_true", help="print one JSON object")
-    args = ap.parse_args()
-    res = run(args.quick)
-    if args.json:
-        print(json.dumps(res, indent=2))
-        return
-    for k, v in res.items():
-        print(f"{k:34s} {v:.4g}" if isinstance(v, float) else f"{k:34s} {v}")
-
-
 if __name__ == "__main__":
-    main()
+    main(run, __doc__)

@@ -426,6 +426,23 @@ fn align_first_frame<'py>(
     ))
 }
 
+/// A per-frame metric over model points: `(T_pred, T_gt, model, align) -> (L,)`.
+type ModelMetric = fn(&[Rigid], &[Rigid], &[types::P3], bool) -> g::Result<Vec<f64>>;
+
+fn model_metric<'py>(
+    py: Python<'py>,
+    t_pred: F3<'py>,
+    t_gt: F3<'py>,
+    model_points: F2<'py>,
+    align: bool,
+    metric: ModelMetric,
+) -> PyResult<A1<'py, f64>> {
+    let (p, g) = trajectories(&t_pred, &t_gt)?;
+    let m = conv::points(&model_points, "model_points")?;
+    let e = py.detach(|| metric(&p, &g, m, align)).py_err()?;
+    Ok(vec_out(py, e))
+}
+
 #[pyfunction]
 fn add_s<'py>(
     py: Python<'py>,
@@ -434,12 +451,7 @@ fn add_s<'py>(
     model_points: F2<'py>,
     align: bool,
 ) -> PyResult<A1<'py, f64>> {
-    let (p, g) = trajectories(&t_pred, &t_gt)?;
-    let m = conv::points(&model_points, "model_points")?;
-    Ok(vec_out(
-        py,
-        py.detach(|| g::metrics::add_s(&p, &g, m, align)).py_err()?,
-    ))
+    model_metric(py, t_pred, t_gt, model_points, align, g::metrics::add_s)
 }
 
 #[pyfunction]
@@ -450,12 +462,7 @@ fn add<'py>(
     model_points: F2<'py>,
     align: bool,
 ) -> PyResult<A1<'py, f64>> {
-    let (p, g) = trajectories(&t_pred, &t_gt)?;
-    let m = conv::points(&model_points, "model_points")?;
-    Ok(vec_out(
-        py,
-        py.detach(|| g::metrics::add(&p, &g, m, align)).py_err()?,
-    ))
+    model_metric(py, t_pred, t_gt, model_points, align, g::metrics::add)
 }
 
 #[pyfunction]
