@@ -177,9 +177,9 @@ def test_non_contiguous_and_integer_inputs_are_converted():
     np.testing.assert_allclose(T, np.eye(4), atol=1e-12)
 
 
-def ticks_during(call) -> tuple[int, float]:
-    """Runs ``call`` in a thread while this thread counts loop turns; returns the turns counted
-    within the middle 80% of the call (none if the call held the GIL) and its duration."""
+def tick_rate(call) -> float:
+    """Loop turns per second this thread makes while ``call`` runs in another thread, counted
+    over the middle 80% of the call."""
     window = {}
 
     def work():
@@ -195,7 +195,8 @@ def ticks_during(call) -> tuple[int, float]:
     t.join()
     s, e = window["start"], window["end"]
     lo, hi = s + 0.1 * (e - s), e - 0.1 * (e - s)
-    return sum(lo < x < hi for x in stamps), e - s
+    assert e - s > 0.05, "the call is too short to tell"
+    return sum(lo < x < hi for x in stamps) / (hi - lo)
 
 
 def test_long_calls_release_the_gil():
@@ -203,15 +204,16 @@ def test_long_calls_release_the_gil():
     model = rng.normal(size=(100_000, 3))
     poses = np.tile(np.eye(4), (40, 1, 1))
     poses[:, :3, 3] = rng.normal(scale=0.01, size=(40, 3))
-    ticks, duration = ticks_during(
+    alone = tick_rate(lambda: time.sleep(0.3))  # sleeping releases the GIL
+    released = tick_rate(
         lambda: geom.add_s(poses, np.tile(np.eye(4), (40, 1, 1)), model, align=False)
     )
-    assert duration > 0.05
-    assert ticks > 1000
-    # The probe itself tells the two apart: a C call that holds the GIL lets no turn through.
+    # A C call that holds the GIL stops this thread almost entirely: the probe can tell.
     big = rng.random(3_000_000).tolist()
-    held, duration = ticks_during(lambda: sorted(big))
-    assert duration > 0.05 and held == 0
+    held = tick_rate(lambda: sorted(big))
+    # The kernel's worker threads share the two cores with this loop, hence the margin.
+    assert released > 0.2 * alone, (released, alone)
+    assert held < 0.05 * alone, (held, alone)
 
 
 def _stub() -> tuple[dict[str, list[str]], dict[str, dict[str, list[str]]]]:
