@@ -22,10 +22,12 @@ from dexman.geom import get_num_threads
 from _common import best_of, main
 
 
-def mujoco_fk(m, datas, Q):
+def mujoco_fk(m, datas, Q, rotations):
+    """Body positions (and with ``rotations`` the rotation matrices too, as ours returns) for
+    each configuration, by ``mj_kinematics`` in a pool of one thread per ``MjData``."""
     import mujoco
 
-    out = np.empty((len(Q), m.nbody - 1, 3))
+    out = np.empty((len(Q), m.nbody - 1, 12 if rotations else 3))
     chunks = np.array_split(np.arange(len(Q)), len(datas))
 
     def run(k):
@@ -33,7 +35,9 @@ def mujoco_fk(m, datas, Q):
         for i in chunks[k]:
             d.qpos[:] = Q[i]
             mujoco.mj_kinematics(m, d)
-            out[i] = d.xpos[1:]
+            out[i, :, :3] = d.xpos[1:]
+            if rotations:
+                out[i, :, 3:] = d.xmat[1:]
 
     with ThreadPoolExecutor(len(datas)) as pool:
         list(pool.map(run, range(len(datas))))
@@ -86,13 +90,20 @@ def run(quick: bool) -> dict:
     Q = rng.uniform(r.limits[:, 0], r.limits[:, 1], size=(n_fk, r.dof))
     datas = [mujoco.MjData(m) for _ in range(threads)]
     t_ours, ours = best_of(lambda: r.fk(Q), repeats)
-    t_mj, theirs = best_of(lambda: mujoco_fk(m, datas, Q), repeats)
+    # Conservative: MuJoCo copies out positions only; with rotations too it does our work.
+    t_mj, _ = best_of(lambda: mujoco_fk(m, datas, Q, False), repeats)
+    t_mj_full, theirs = best_of(lambda: mujoco_fk(m, datas, Q, True), repeats)
     res.update(
         fk_configs=n_fk,
         fk_s=t_ours,
         mujoco_fk_s=t_mj,
+        mujoco_fk_full_poses_s=t_mj_full,
         fk_speedup_vs_mujoco=t_mj / t_ours,
-        fk_max_abs_diff_m=float(np.abs(ours[:, :, :3, 3] - theirs).max()),
+        fk_speedup_vs_mujoco_full_poses=t_mj_full / t_ours,
+        fk_max_abs_diff_m=float(np.abs(ours[:, :, :3, 3] - theirs[..., :3]).max()),
+        fk_max_abs_diff_rot=float(
+            np.abs(ours[:, :, :3, :3].reshape(*ours.shape[:2], 9) - theirs[..., 3:]).max()
+        ),
     )
 
     n_ik = 30 if quick else 200

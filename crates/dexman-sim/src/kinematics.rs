@@ -206,30 +206,40 @@ impl Model {
     /// Body poses for each configuration of `q (N·dof)`: `(N·B)` row-major 4×4, frame-major.
     pub fn fk_batch(&self, q: &[f64]) -> Result<Vec<[f64; 16]>> {
         let n = self.check_q("q", q)?;
-        let d = self.dof();
-        let per = parallel::map_range(n, 64, |i| {
-            self.frames(&q[i * d..(i + 1) * d])
-                .bodies
-                .iter()
-                .map(Rigid::to_row_major)
-                .collect::<Vec<_>>()
+        let (d, b) = (self.dof(), self.bodies.len());
+        let mut out = vec![[0.0; 16]; n * b];
+        // Each configuration writes its own run of the output: no per-item vectors to gather.
+        parallel::for_each_chunk_mut(&mut out, b * 64, |c, chunk| {
+            for (k, poses) in chunk.chunks_mut(b).enumerate() {
+                let i = c * 64 + k;
+                let f = self.frames(&q[i * d..(i + 1) * d]);
+                for (dst, src) in poses.iter_mut().zip(&f.bodies) {
+                    *dst = src.to_row_major();
+                }
+            }
         });
-        Ok(per.into_iter().flatten().collect())
+        Ok(out)
     }
 
     /// Poses of `sites` for each configuration: `(N·S)` row-major 4×4, frame-major.
     pub fn site_poses_batch(&self, q: &[f64], sites: &[usize]) -> Result<Vec<[f64; 16]>> {
         let n = self.check_q("q", q)?;
         self.check_sites(sites)?;
-        let d = self.dof();
-        let per = parallel::map_range(n, 64, |i| {
-            let f = self.frames(&q[i * d..(i + 1) * d]);
-            sites
-                .iter()
-                .map(|&s| self.site_frame(&f, s).to_row_major())
-                .collect::<Vec<_>>()
+        let (d, s) = (self.dof(), sites.len());
+        let mut out = vec![[0.0; 16]; n * s];
+        if s == 0 {
+            return Ok(out);
+        }
+        parallel::for_each_chunk_mut(&mut out, s * 64, |c, chunk| {
+            for (k, poses) in chunk.chunks_mut(s).enumerate() {
+                let i = c * 64 + k;
+                let f = self.frames(&q[i * d..(i + 1) * d]);
+                for (dst, &site) in poses.iter_mut().zip(sites) {
+                    *dst = self.site_frame(&f, site).to_row_major();
+                }
+            }
         });
-        Ok(per.into_iter().flatten().collect())
+        Ok(out)
     }
 
     /// Jacobians of `sites` for each configuration: `(N·S·6·dof)`, frame-major.
