@@ -15,7 +15,7 @@ def test_readme_python_example_runs(capsys):
         exec(compile(code, str(README), "exec"), {})
     out = capsys.readouterr().out.strip().splitlines()
     assert "1.0" in out  # the geometry example's AUC of a perfect trajectory
-    assert out[-1] == "[ True] True"  # the robot example's IK
+    assert out[-1] == "True True"  # the robot example's IK
 
 
 def test_readme_starts_with_the_two_commands():

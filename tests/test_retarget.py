@@ -122,13 +122,19 @@ def synthetic_human(g1, T=45):
 
 
 def test_retarget_a_synthetic_motion(g1, nets, tmp_path):
-    hands, _ = synthetic_human(g1)
+    hands, q_src = synthetic_human(g1)
     hands[10:14, 0] = np.nan  # the left hand lost for four frames
     ref = retarget(hands, fps=30, robot=g1, neural_ik=nets)
     assert len(ref) == 45 and ref.q.shape == (45, g1.dof)
     assert ref.detected[:, 1].all() and not ref.detected[10:14, 0].any()
-    assert ref.ik_success.all()
+    assert ref.ik_success.shape == (45, 2) and ref.ik_success.all()
     assert ref.wrist_pos_error.max() < 5e-3 and ref.wrist_rot_error.max() < 0.03
+    # A robot motion given as the human's comes back with the same wrists.
+    src = g1.wrist_poses(q_src)
+    assert np.linalg.norm(ref.wrist_poses[..., :3, 3] - src[..., :3, 3], axis=-1).max() < 5e-3
+    rel = np.einsum("thji,thjk->thik", src[..., :3, :3], ref.wrist_poses[..., :3, :3])
+    ang = np.arccos(np.clip((np.trace(rel, axis1=-2, axis2=-1) - 1) / 2, -1, 1))
+    assert ang.max() < np.deg2rad(3)
     assert np.median(ref.tip_error) < 0.02
     np.testing.assert_allclose(ref.hand_scale, 1.0, rtol=0.05)
     assert np.all(ref.q >= g1.limits[:, 0]) and np.all(ref.q <= g1.limits[:, 1])
@@ -140,6 +146,17 @@ def test_retarget_a_synthetic_motion(g1, nets, tmp_path):
         np.testing.assert_array_equal(getattr(back, name), getattr(ref, name))
     assert back.joint_names == ref.joint_names and back.hands == ref.hands
     assert back.fps == 30
+
+
+def test_a_failed_frame_does_not_spoil_its_neighbours(g1, nets):
+    hands, _ = synthetic_human(g1, T=40)
+    hands[20, 0] += [1.5, 0.0, 0.0]  # the left hand jumps out of reach for one frame
+    ref = retarget(hands, fps=30, robot=g1, neural_ik=nets, smoothing=2)
+    assert ref.ik_success[:, 1].all()
+    assert not ref.ik_success[20, 0] and ref.ik_success[np.arange(40) != 20, 0].all()
+    near = [17, 18, 19, 21, 22, 23]
+    assert ref.wrist_pos_error[near, 0].max() < 5e-3
+    assert ref.wrist_rot_error[near, 0].max() < 0.03
 
 
 def test_retarget_rescales_a_larger_human_hand(g1, nets):

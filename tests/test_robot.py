@@ -146,13 +146,85 @@ def test_keypoints_are_on_the_palm_side(g1):
         assert np.all(kp.normals[h, 5:] @ palm_out > 0.99)
         assert np.all(kp.normals[h, 1:5] @ palm_out > 0.9)
     # The hands mirror each other through the sagittal plane (y -> -y).
-    np.testing.assert_allclose(kp.positions[0] * [1, -1, 1], kp.positions[1], atol=1e-12)
+    # (to 10 µm: the reference places the right shoulder 10 µm nearer the midline)
+    np.testing.assert_allclose(kp.positions[0] * [1, -1, 1], kp.positions[1], atol=2e-5)
     # Curling the index finger brings its tip towards the palm.
     closed = q.copy()
     closed[g1.joint_index(["rh_FFJ3", "rh_FFJ2", "rh_FFJ1"])] = [1.4, 1.4, 1.2]
     tip0, tip1 = kp.positions[1, 1], g1.keypoints(closed).positions[1, 1]
     palm = wrists[1, :3, 3] + 0.05 * wrists[1, :3, 2]
     assert np.linalg.norm(tip1 - palm) < np.linalg.norm(tip0 - palm) - 0.03
+
+
+# Arm joints whose axes are x or z turn the other way on the mirrored (right) arm.
+MIRROR_SIGN = {"pitch": 1, "roll": -1, "yaw": -1, "elbow": 1}
+
+
+def test_the_hands_are_mirror_images_for_any_configuration(g1):
+    rng = np.random.default_rng(8)
+    q = random_q(g1, rng, 20)
+    for ja, jb in zip(g1.arm_joints("left"), g1.arm_joints("right"), strict=True):
+        kind = g1.joint_names[ja].split("_")[-2]
+        q[:, ja] = MIRROR_SIGN[kind] * q[:, jb]
+    q[:, g1.finger_joints("left")] = q[:, g1.finger_joints("right")]
+    inside = (q >= g1.limits[:, 0]) & (q <= g1.limits[:, 1])
+    q = q[inside.all(axis=1)]
+    assert len(q) >= 5
+    kp = g1.keypoints(q)
+    flip = np.array([1.0, -1.0, 1.0])
+    # To 20 µm: the reference puts the right shoulder 10 µm nearer the midline.
+    np.testing.assert_allclose(kp.positions[:, 0] * flip, kp.positions[:, 1], atol=2e-5)
+    np.testing.assert_allclose(kp.normals[:, 0] * flip, kp.normals[:, 1], atol=1e-4)
+
+
+def test_left_hand_fingers_match_the_reference_left_hand(g1, tmp_path):
+    """Finger kinematics relative to the palm equal the Menagerie left hand's."""
+    import re
+
+    from conftest import YCB_DIR
+
+    ref = YCB_DIR.parents[1] / "reference" / "robots" / "menagerie" / "shadow_hand"
+    if not ref.is_dir():
+        pytest.skip("../shared/reference not present")
+    rng = np.random.default_rng(9)
+    for side, p in (("left", "lh"), ("right", "rh")):
+        text = (ref / f"{side}_hand.xml").read_text()
+        text = re.sub(r"<mesh [^>]*/>", "", text)
+        text = re.sub(r'<geom[^>]*mesh="[^"]*"[^>]*/>', "", text)
+        path = tmp_path / f"{side}.xml"
+        path.write_text(text)
+        hand = robot.load(path)
+        ours = g1.finger_joints(side)
+        names = [g1.joint_names[j] for j in ours]
+        idx = hand.joint_index(names)
+        for _ in range(5):
+            qh = np.zeros(hand.dof)
+            qh[idx] = rng.uniform(hand.limits[idx, 0], hand.limits[idx, 1])
+            q = g1.neutral()
+            q[ours] = qh[idx]
+            # Body poses relative to each model's palm.
+            P_h = hand.fk(qh)
+            P_g = g1.fk(q)
+            palm_h = P_h[hand.body_names.index(f"{p}_palm")]
+            palm_g = P_g[g1.body_names.index(f"{p}_palm")]
+            for b in ("ffdistal", "mfdistal", "rfdistal", "lfdistal", "thdistal"):
+                rel_h = np.linalg.inv(palm_h) @ P_h[hand.body_names.index(f"{p}_{b}")]
+                rel_g = np.linalg.inv(palm_g) @ P_g[g1.body_names.index(f"{p}_{b}")]
+                np.testing.assert_allclose(rel_g, rel_h, atol=1e-9, err_msg=f"{side} {b}")
+
+
+def test_ik_sees_a_half_turn(g1):
+    q0 = g1.neutral()
+    T = g1.wrist_poses(q0)
+    T[:, :3, :3] = T[:, :3, :3] @ np.diag([1.0, -1.0, -1.0])  # palms flipped exactly
+    res = g1.ik(T, q0, restarts=2)
+    assert not res.success and not res.hand_success.any()
+    # The reported error is the real one, not the 0 a matrix log gives at exactly π.
+    W = g1.wrist_poses(res.q)
+    rel = np.einsum("hji,hjk->hik", T[:, :3, :3], W[:, :3, :3])
+    real = np.arccos(np.clip((np.trace(rel, axis1=1, axis2=2) - 1) / 2, -1, 1))
+    np.testing.assert_allclose(res.rot_error, real, atol=1e-6)
+    assert np.all(res.rot_error > 1e-3)
 
 
 def test_batched_and_single_forms_agree(g1):
@@ -202,7 +274,8 @@ def test_ik_flags_unreachable_targets_and_rejects_bad_ones(g1):
     far = T.copy()
     far[0, :3, 3] += [2.0, 0, 0]
     res = g1.ik(far)
-    assert not res.success[0]
+    assert not res.success
+    assert res.hand_success.tolist() == [False, True]
     assert res.pos_error[0] > 1.0 and res.pos_error[1] < 1e-4
     assert np.isfinite(res.q).all()
     bad = T.copy()

@@ -40,7 +40,7 @@ HEADER = """<!--
 
 
 def v(*xs: float) -> str:
-    return " ".join(f"{x:.9g}" for x in xs)
+    return " ".join(f"{x + 0.0:.9g}" for x in xs)  # + 0.0 turns -0.0 into 0
 
 
 class W:
@@ -187,6 +187,8 @@ ARM = [
 
 # Right-arm joint ranges that are not the left's mirror image (roll joints flip sign).
 RIGHT_RANGE = {"shoulder_roll": (-2.2515, 1.5882)}
+# The reference's right shoulder sits 10 µm closer to the midline than the left's mirror.
+RIGHT_POS = {"shoulder_pitch": (0.0039563, -0.10021, 0.24778)}
 
 
 def mirror_pos(p):
@@ -242,7 +244,8 @@ def hand(w: W, side: str) -> None:
         return v(sx * x, y, z)
 
     def axis(a):
-        return v(sx * a[0], a[1], a[2]) if side == "left" else v(*a)
+        # An axis is a pseudovector: mirroring x flips its y and z components.
+        return v(a[0], -a[1], -a[2]) if side == "left" else v(*a)
 
     def inertial(kind_or_tuple):
         pos, quat, mass, diag = (
@@ -310,11 +313,7 @@ def hand(w: W, side: str) -> None:
     # Little finger: metacarpal (LFJ5) then a finger like the others.
     w.open("body", name=f"{p}_lfmetacarpal", pos=m(-0.033, 0, 0.02071))
     inertial(((0, 0, 0.04), (1, 0, 0, 1), 0.03, (1.638e-05, 1.45e-05, 4.272e-06)))
-    hinge(
-        "LFJ5",
-        axis((0.573576, 0, 0.819152)) if side == "right" else v(0.573576, 0, -0.819152),
-        (0, 0.785398),
-    )
+    hinge("LFJ5", axis((0.573576, 0, 0.819152)), (0, 0.785398))
     geom(type="box", size=v(0.011, 0.012, 0.025), pos=(0.002, 0, 0.033))
     keypoint("little_mcp", (0, MCP_OFFSET_Y, 0.06579 - 0.008), (0, -1, 0))
     finger(w, p, "LF", (0, 0, 0.06579), (0, 1, 0), m, axis, inertial, hinge, geom, keypoint, side)
@@ -383,6 +382,7 @@ def arm(w: W, side: str) -> None:
             quat = mirror_quat(quat) if quat else None
             iquat = mirror_quat(iquat)
             rng = RIGHT_RANGE.get(name, rng)
+            pos = RIGHT_POS.get(name, pos)
             geoms = [mirror_geom(g) for g in geoms]
         attrs = dict(name=f"{side}_{name}_link", pos=v(*pos))
         if quat:

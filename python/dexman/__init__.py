@@ -6,7 +6,7 @@ The geometry tools are in :mod:`dexman.geom`, the robot model and its kinematics
 
 from __future__ import annotations
 
-from dexman import geom, robot
+from dexman import geom, robot, sim
 from dexman._core import __version__
 from dexman.errors import (
     ConvergenceError,
@@ -25,4 +25,5 @@ __all__ = [
     "__version__",
     "geom",
     "robot",
+    "sim",
 ]

@@ -7,15 +7,21 @@ Input: human hand keypoints in the simulator frame, ``(T, 2, 21, 3)`` metres, ha
 1. Gaps are filled by linear interpolation in time (held constant before the first and after
    the last detection).
 2. The human wrist frame: origin at the wrist, z from the wrist to the middle MCP (the fingers),
-   x across the knuckles towards the index side for the right hand and towards the little side
-   for the left (the robot's palm frames are mirror images), y = z × x (the back of the hand);
-   the palm side is -y, as on the robot. These frames are the IK targets of the robot wrists.
+   x across the knuckles (ring MCP to index MCP: the little finger's metacarpal moves, these
+   do not) towards the index side for the right hand and towards the little side for the left
+   (the robot's palm frames are mirror images), y = z × x (the back of the hand);
+   the palm side is -y, as on the robot. The same construction on the robot's own wrist and MCP
+   keypoints differs from its wrist frame by a fixed rotation (about 10° on the G1-Shadow);
+   that offset, measured once at the neutral pose, is removed from the human frames, which then
+   are the IK targets of the robot wrists.
 3. Human fingertips are expressed in the human wrist frame and rescaled to the robot hand's
    size by ``s = L_robot / L_human``, the wrist-to-middle-MCP length of the robot hand over the
    median of the human's over the sequence; the neural IK maps them to finger joints.
 4. Arm joints by damped-least-squares IK along the trajectory, each frame warm-started from the
-   previous one; then every joint is smoothed in time with a Gaussian filter (``smoothing``
-   frames, 0 for none) and clipped to its limits.
+   last frame that converged. An arm's joints in frames where its IK failed (an unreachable
+   target) are interpolated from the converged frames around them, so the failure does not
+   leak into its neighbours; then every joint is smoothed in time with a Gaussian filter
+   (``smoothing`` frames, 0 for none) and clipped to its limits.
 5. Forward kinematics of the result gives the per-frame errors stored in the reference.
 """
 
@@ -36,7 +42,7 @@ from dexman.neural_ik import NeuralIK, NeuralIKConfig
 
 __all__ = ["Reference", "human_wrist_frames", "retarget"]
 
-WRIST, INDEX_MCP, MIDDLE_MCP, LITTLE_MCP = 0, 5, 9, 17
+WRIST, INDEX_MCP, MIDDLE_MCP, RING_MCP = 0, 5, 9, 13
 TIPS = (4, 8, 12, 16, 20)
 
 
@@ -68,7 +74,7 @@ class Reference:
     tip_error: np.ndarray
     """``(T, H, 5)`` metres, robot fingertip to its target."""
     ik_success: np.ndarray
-    """``(T,)`` bool: IK met its tolerance before smoothing."""
+    """``(T, H)`` bool: that hand's wrist IK met its tolerance (before smoothing)."""
     hand_scale: np.ndarray
     """``(H,)`` robot/human hand length ratio applied to the fingertips."""
     detected: np.ndarray
@@ -138,7 +144,7 @@ def human_wrist_frames(keypoints: np.ndarray, sides: tuple[str, ...]) -> np.ndar
     """Wrist frames ``(T, H, 4, 4)`` of human hands ``(T, H, 21, 3)`` (see the module docstring
     for the axes). Raises when a hand is degenerate (wrist, knuckles on one point or line)."""
     z = keypoints[:, :, MIDDLE_MCP] - keypoints[:, :, WRIST]
-    across = keypoints[:, :, INDEX_MCP] - keypoints[:, :, LITTLE_MCP]
+    across = keypoints[:, :, INDEX_MCP] - keypoints[:, :, RING_MCP]
     sign = np.array([1.0 if s == "right" else -1.0 for s in sides])[None, :, None]
     across = across * sign
     zn = np.linalg.norm(z, axis=-1, keepdims=True)
@@ -206,10 +212,20 @@ def retarget(
     sides = r.hands
     targets = human_wrist_frames(kp, sides)
 
-    # Fingers: human tips in the human wrist frame, rescaled, through the neural IK.
+    # The wrist frame the keypoint construction gives on the robot itself, relative to its
+    # wrist site: a fixed rotation to take off the human frames.
     q_neutral = r.neutral()
     wrist0 = r.wrist_poses(q_neutral)
-    mcp0 = r.keypoints(q_neutral).positions[:, robot_mod.KEYPOINTS.index("middle_mcp")]
+    kp0 = r.keypoints(q_neutral).positions
+    own = np.repeat(wrist0[:, None, :3, 3], 21, axis=1)
+    for name, idx in (("index_mcp", INDEX_MCP), ("middle_mcp", MIDDLE_MCP),
+                      ("ring_mcp", RING_MCP)):  # fmt: skip
+        own[:, idx] = kp0[:, robot_mod.KEYPOINTS.index(name)]
+    offset = np.linalg.inv(wrist0) @ human_wrist_frames(own[None], sides)[0]  # (H, 4, 4)
+    targets = targets @ np.linalg.inv(offset)[None]
+
+    # Fingers: human tips in the wrist frame, rescaled, through the neural IK.
+    mcp0 = kp0[:, robot_mod.KEYPOINTS.index("middle_mcp")]
     robot_len = np.linalg.norm(mcp0 - wrist0[:, :3, 3], axis=-1)
     human_len = np.median(np.linalg.norm(kp[:, :, MIDDLE_MCP] - kp[:, :, WRIST], axis=-1), 0)
     scale = robot_len / human_len
@@ -225,10 +241,16 @@ def retarget(
     for h, s in enumerate(sides):
         q[:, nets[s].joints] = nets[s](tips_local[:, h])
 
-    # Arms: IK along the trajectory, fingers carried along.
+    # Arms: IK along the trajectory; failed frames of an arm are bridged from its good ones.
     ik = r.ik(targets, q[0], trajectory=True)
-    arm = np.r_[tuple(r.arm_joints(s) for s in sides)]
-    q[:, arm] = ik.q[:, arm]
+    frames = np.arange(len(q))
+    for h, s in enumerate(sides):
+        arm = r.arm_joints(s)
+        q[:, arm] = ik.q[:, arm]
+        ok = ik.hand_success[:, h]
+        if ok.any() and not ok.all():
+            for j in arm:
+                q[~ok, j] = np.interp(frames[~ok], frames[ok], q[ok, j])
     q = np.clip(_gaussian_smooth(q, smoothing), r.limits[:, 0], r.limits[:, 1])
 
     wrist_poses = r.wrist_poses(q)
@@ -248,7 +270,7 @@ def retarget(
         wrist_pos_error=np.linalg.norm(wrist_poses[..., :3, 3] - targets[..., :3, 3], axis=-1),
         wrist_rot_error=np.arccos(cos),
         tip_error=np.linalg.norm(tips - tip_targets, axis=-1),
-        ik_success=ik.success,
+        ik_success=ik.hand_success,
         hand_scale=scale,
         detected=detected,
     )

@@ -82,6 +82,8 @@ class IkResult(NamedTuple):
     """``(N, H)`` wrist rotation error, radians."""
     success: np.ndarray
     """``(N,)`` bool: every wrist within ``pos_tolerance`` and ``rot_tolerance``."""
+    hand_success: np.ndarray
+    """``(N, H)`` bool: that hand's wrist within the tolerances."""
 
 
 def _builtin_path(name: str) -> Path:
@@ -284,6 +286,14 @@ class Robot:
             found and ``success`` False, never NaN.
         """
         hands = self._need_hands()
+        for name, val in (("pos_tolerance", pos_tolerance), ("rot_tolerance", rot_tolerance)):
+            if not (isinstance(val, int | float | np.floating) and np.isfinite(val) and val > 0):
+                raise InvalidInputError(f"{name}: must be a positive number, got {val!r}")
+        for name, val, lo in (("max_iterations", max_iterations, 1), ("restarts", restarts, 0),
+                              ("seed", seed, 0)):  # fmt: skip
+            integer = isinstance(val, int | np.integer) and not isinstance(val, bool)
+            if not integer or not lo <= val < 2**63:
+                raise InvalidInputError(f"{name}: expected an integer ≥ {lo}, got {val!r}")
         t = np.asarray(targets)
         if t.dtype.kind not in "fiu":
             raise InvalidInputError(f"targets: unsupported dtype {t.dtype}")
@@ -306,20 +316,21 @@ class Robot:
         q = np.repeat(q0, len(t), axis=0) if len(q0) == 1 else q0.copy()
         pe = np.zeros(t.shape[:2])
         re = np.zeros(t.shape[:2])
-        ok = np.ones(len(t), dtype=bool)
+        hand_ok = np.ones(t.shape[:2], dtype=bool)
         for group in groups:
             joints = sorted({j for i in group for j in hands[i].arm_joints})
-            q_g, pe_g, re_g, ok_g = self._core.ik(
+            q_g, pe_g, re_g, _ = self._core.ik(
                 np.ascontiguousarray(t[:, group]), [hands[i].wrist_site for i in group], joints,
                 q0 if trajectory else q, bool(trajectory), float(pos_tolerance),
                 float(rot_tolerance), int(max_iterations), int(restarts), int(seed),
             )  # fmt: skip
             q[:, joints] = q_g[:, joints]
             pe[:, group], re[:, group] = pe_g, re_g
-            ok &= ok_g
+            hand_ok[:, group] = (pe_g <= pos_tolerance) & (re_g <= rot_tolerance)
+        ok = hand_ok.all(axis=1)
         if single:
-            return IkResult(q[0], pe[0], re[0], ok[:1])
-        return IkResult(q, pe, re, ok)
+            return IkResult(q[0], pe[0], re[0], ok[0], hand_ok[0])
+        return IkResult(q, pe, re, ok, hand_ok)
 
 
 def load(name_or_path: str | os.PathLike) -> Robot:

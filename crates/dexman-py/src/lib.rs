@@ -10,6 +10,7 @@
 mod conv;
 mod error;
 mod robot;
+mod sim;
 
 use conv::*;
 use dexman_geom as g;
@@ -680,6 +681,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     macro_rules! add_functions {
         ($($f:ident),* $(,)?) => { $(m.add_function(wrap_pyfunction!($f, m)?)?;)* };
     }
+    m.add_function(wrap_pyfunction!(sim::sample_stable_pose, m)?)?; // in dexman.sim
     add_functions!(
         nearest_vertices,
         closest_points_on_mesh,

@@ -7,7 +7,7 @@ use crate::error::{invalid, Result};
 use crate::kinematics::Model;
 use dexman_geom::parallel;
 use dexman_geom::Rigid;
-use nalgebra::{DMatrix, DVector, Rotation3, Vector3};
+use nalgebra::{DMatrix, DVector, Rotation3, UnitQuaternion, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
 
@@ -78,8 +78,10 @@ impl IkTask {
     }
 }
 
+/// Rotation vector of `r`; through a quaternion so that half-turns come out as π, not 0 (the
+/// skew part of a matrix vanishes at π).
 fn rot_vec(r: &nalgebra::Matrix3<f64>) -> Vector3<f64> {
-    Rotation3::from_matrix_unchecked(*r).scaled_axis()
+    UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(*r)).scaled_axis()
 }
 
 struct Eval {
@@ -330,10 +332,14 @@ pub fn solve_trajectory(
     }
     let k = task.sites.len();
     let mut out: Vec<IkSolution> = Vec::with_capacity(n);
+    // A frame that fails (an unreachable target) must not drag the next frames off: they
+    // start from the last frame that converged.
     let mut q = q0.to_vec();
     for f in 0..n {
         let s = solve_one(model, task, &t[f * k..(f + 1) * k], &q, o, f as u64);
-        q = s.q.clone();
+        if s.converged {
+            q = s.q.clone();
+        }
         out.push(s);
     }
     Ok(out)
@@ -374,6 +380,20 @@ mod tests {
                 assert!(s.q[j] >= *lo && s.q[j] <= *hi);
             }
         }
+    }
+
+    #[test]
+    fn a_half_turn_is_an_error_of_pi_not_zero() {
+        let m = crate::mjcf::parse(ARM, "arm.xml").unwrap();
+        let task = IkTask::new(&m, vec![0], (0..6).collect()).unwrap();
+        let mut t = m.site_frame(&m.frames(&[0.0; 6]), 0);
+        t.r *= nalgebra::Matrix3::from_diagonal(&Vector3::new(1.0, -1.0, -1.0));
+        let (e, _) = evaluate(&m, &task, &[t], &[0.0; 6], 1.0);
+        assert!(
+            (e.rot[0] - std::f64::consts::PI).abs() < 1e-9,
+            "{}",
+            e.rot[0]
+        );
     }
 
     #[test]

@@ -359,6 +359,9 @@ mod tests {
             "<mujoco><worldbody><body pos=\"1 2\"/></worldbody></mujoco>",
             "<mujoco><worldbody/></mujoco>",
             "<mujoco><worldbody><body><frame/></body></worldbody></mujoco>",
+            "<mujoco><worldbody><body quat=\"1 0 0 0\" euler=\"0 0 1\"/></worldbody></mujoco>",
+            "<mujoco><worldbody><body><site fromto=\"0 0 0 1 0 0\"/></body></worldbody></mujoco>",
+            "<mujoco><compiler autolimits=\"false\"/><worldbody><body><joint range=\"0 1\"/></body></worldbody></mujoco>",
         ] {
             assert!(
                 matches!(

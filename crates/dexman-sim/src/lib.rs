@@ -8,6 +8,7 @@ pub mod error;
 pub mod ik;
 pub mod kinematics;
 pub mod mjcf;
+pub mod placement;
 
 pub use error::{Result, SimError};
 pub use kinematics::Model;

@@ -16,6 +16,7 @@ type Attrs = HashMap<String, String>;
 struct Ctx<'a> {
     path: &'a str,
     degrees: bool,
+    autolimits: bool,
     eulerseq: Vec<char>,
     /// Class name → (parent class, joint defaults, site defaults).
     classes: HashMap<String, (Option<String>, Attrs, Attrs)>,
@@ -75,6 +76,16 @@ impl Ctx<'_> {
 
     /// The orientation an element's attributes give (identity when none).
     fn orientation(&self, what: &str, a: &Attrs) -> Result<UnitQuaternion<f64>> {
+        let given: Vec<&str> = ["quat", "axisangle", "euler", "xyaxes", "zaxis"]
+            .into_iter()
+            .filter(|k| a.contains_key(*k))
+            .collect();
+        if given.len() > 1 {
+            return Err(err(
+                self.path,
+                format!("{what}: only one orientation may be given, got {given:?}"),
+            ));
+        }
         if let Some(q) = a.get("quat") {
             let v = floats(self, &format!("{what} quat"), q, 4)?;
             let q = nalgebra::Quaternion::new(v[0], v[1], v[2], v[3]);
@@ -251,6 +262,9 @@ fn read_body(
                 let limited = match j.get("limited").map(String::as_str) {
                     Some("true") => true,
                     Some("false") => false,
+                    _ if !ctx.autolimits && j.contains_key("range") => {
+                        return Err(err(ctx.path, format!("joint {jname}: a range without limited=\"true\" while autolimits is false")));
+                    }
                     _ => j.contains_key("range"),
                 };
                 let range = match (limited, j.get("range")) {
@@ -305,6 +319,14 @@ fn read_body(
                     .get("name")
                     .cloned()
                     .unwrap_or_else(|| format!("site{}", model.sites.len()));
+                if s.contains_key("fromto") {
+                    return Err(err(
+                        ctx.path,
+                        format!(
+                            "site {sname}: fromto is not supported; give pos and an orientation"
+                        ),
+                    ));
+                }
                 let pos = match s.get("pos") {
                     Some(p) => vec3(ctx, &format!("site {sname} pos"), p)?,
                     None => Vector3::zeros(),
@@ -347,6 +369,7 @@ pub fn parse(text: &str, path: &str) -> Result<Model> {
     let mut ctx = Ctx {
         path,
         degrees: true,
+        autolimits: true,
         eulerseq: vec!['x', 'y', 'z'],
         classes: HashMap::new(),
     };
@@ -366,6 +389,9 @@ pub fn parse(text: &str, path: &str) -> Result<Model> {
                             ))
                         }
                     };
+                }
+                if let Some(a) = node.attribute("autolimits") {
+                    ctx.autolimits = a == "true";
                 }
                 if let Some(s) = node.attribute("eulerseq") {
                     if s.len() != 3 || !s.chars().all(|c| "xyzXYZ".contains(c)) {

@@ -58,7 +58,7 @@
                       <joint name="left_wrist_yaw_joint" type="hinge" axis="0 0 1" range="-1.61443 1.61443" damping="1" armature="0.01" frictionloss="0.3"/>
                       <geom contype="1" conaffinity="1" rgba="0.7 0.7 0.7 1" type="cylinder" size="0.025 0.012" pos="0.03 0 0" quat="0.707107 0 0.707107 0"/>
                       <body name="lh_palm" pos="0.045 0 0" quat="1 0 1 0">
-                        <inertial pos="-0 0 0.035" quat="1 0 0 -1" mass="0.3" diaginertia="0.0005287 0.0003581 0.000191"/>
+                        <inertial pos="0 0 0.035" quat="1 0 0 -1" mass="0.3" diaginertia="0.0005287 0.0003581 0.000191"/>
                         <site name="left_wrist" pos="0 0 0" size="0.006" rgba="0 0.6 1 1"/>
                         <geom contype="1" conaffinity="1" condim="4" friction="4.0 0.005 0.0001" rgba="0.2 0.2 0.2 1" type="box" size="0.031 0.0035 0.049" pos="-0.011 0.0085 0.038"/>
                         <geom contype="1" conaffinity="1" condim="4" friction="4.0 0.005 0.0001" rgba="0.2 0.2 0.2 1" type="box" size="0.018 0.0085 0.049" pos="0.002 -0.0035 0.038"/>
@@ -66,120 +66,120 @@
                         <geom contype="1" conaffinity="1" condim="4" friction="4.0 0.005 0.0001" rgba="0.2 0.2 0.2 1" type="box" size="0.0105 0.0135 0.012" pos="-0.0315 -0.0085 0.001"/>
                         <geom contype="1" conaffinity="1" condim="4" friction="4.0 0.005 0.0001" rgba="0.2 0.2 0.2 1" type="box" size="0.009 0.012 0.002" pos="-0.011 0 0.089"/>
                         <geom contype="1" conaffinity="1" condim="4" friction="4.0 0.005 0.0001" rgba="0.2 0.2 0.2 1" type="box" size="0.01 0.012 0.02" pos="0.03 0 0.009"/>
-                        <site name="lh_index_mcp" pos="-0.033 -0.011 0.087" zaxis="-0 -1 0" size="0.004" rgba="1 0.3 0.1 1"/>
-                        <site name="lh_middle_mcp" pos="-0.011 -0.011 0.091" zaxis="-0 -1 0" size="0.004" rgba="1 0.3 0.1 1"/>
-                        <site name="lh_ring_mcp" pos="0.011 -0.011 0.087" zaxis="-0 -1 0" size="0.004" rgba="1 0.3 0.1 1"/>
+                        <site name="lh_index_mcp" pos="-0.033 -0.011 0.087" zaxis="0 -1 0" size="0.004" rgba="1 0.3 0.1 1"/>
+                        <site name="lh_middle_mcp" pos="-0.011 -0.011 0.091" zaxis="0 -1 0" size="0.004" rgba="1 0.3 0.1 1"/>
+                        <site name="lh_ring_mcp" pos="0.011 -0.011 0.087" zaxis="0 -1 0" size="0.004" rgba="1 0.3 0.1 1"/>
                         <body name="lh_ffknuckle" pos="-0.033 0 0.095">
-                          <inertial pos="-0 0 0" quat="0.5 0.5 0.5 -0.5" mass="0.008" diaginertia="3.2e-07 2.6e-07 2.6e-07"/>
-                          <joint name="lh_FFJ4" type="hinge" axis="-0 -1 0" range="-0.349066 0.349066" damping="0.05" armature="0.0002" frictionloss="0.01"/>
+                          <inertial pos="0 0 0" quat="0.5 0.5 0.5 -0.5" mass="0.008" diaginertia="3.2e-07 2.6e-07 2.6e-07"/>
+                          <joint name="lh_FFJ4" type="hinge" axis="0 1 0" range="-0.349066 0.349066" damping="0.05" armature="0.0002" frictionloss="0.01"/>
                           <geom contype="1" conaffinity="1" condim="4" friction="4.0 0.005 0.0001" rgba="0.2 0.2 0.2 1" type="cylinder" size="0.009 0.009" quat="1 0 1 0"/>
                           <body name="lh_ffproximal">
-                            <inertial pos="-0 0 0.0225" quat="1 0 0 -1" mass="0.03" diaginertia="1e-05 9.8e-06 1.8e-06"/>
+                            <inertial pos="0 0 0.0225" quat="1 0 0 -1" mass="0.03" diaginertia="1e-05 9.8e-06 1.8e-06"/>
                             <joint name="lh_FFJ3" type="hinge" axis="1 0 0" range="-0.261799 1.5708" damping="0.05" armature="0.0002" frictionloss="0.01"/>
-                            <geom contype="1" conaffinity="1" condim="4" friction="4.0 0.005 0.0001" rgba="0.2 0.2 0.2 1" type="capsule" size="0.009 0.02" pos="-0 0 0.025"/>
+                            <geom contype="1" conaffinity="1" condim="4" friction="4.0 0.005 0.0001" rgba="0.2 0.2 0.2 1" type="capsule" size="0.009 0.02" pos="0 0 0.025"/>
                             <body name="lh_ffmiddle" pos="0 0 0.045">
-                              <inertial pos="-0 0 0.0125" quat="1 0 0 -1" mass="0.017" diaginertia="2.7e-06 2.6e-06 8.7e-07"/>
+                              <inertial pos="0 0 0.0125" quat="1 0 0 -1" mass="0.017" diaginertia="2.7e-06 2.6e-06 8.7e-07"/>
                               <joint name="lh_FFJ2" type="hinge" axis="1 0 0" range="0 1.5708" damping="0.05" armature="0.0002" frictionloss="0.01"/>
-                              <geom contype="1" conaffinity="1" condim="4" friction="4.0 0.005 0.0001" rgba="0.2 0.2 0.2 1" type="capsule" size="0.009 0.0125" pos="-0 0 0.0125"/>
+                              <geom contype="1" conaffinity="1" condim="4" friction="4.0 0.005 0.0001" rgba="0.2 0.2 0.2 1" type="capsule" size="0.009 0.0125" pos="0 0 0.0125"/>
                               <body name="lh_ffdistal" pos="0 0 0.025">
-                                <inertial pos="-0 0 0.0130769" quat="1 0 0 -1" mass="0.013" diaginertia="1.28092e-06 1.12092e-06 5.3e-07"/>
+                                <inertial pos="0 0 0.0130769" quat="1 0 0 -1" mass="0.013" diaginertia="1.28092e-06 1.12092e-06 5.3e-07"/>
                                 <joint name="lh_FFJ1" type="hinge" axis="1 0 0" range="0 1.5708" damping="0.05" armature="0.0002" frictionloss="0.01"/>
-                                <geom contype="1" conaffinity="1" condim="4" friction="4.0 0.005 0.0001" rgba="0.2 0.2 0.2 1" type="capsule" size="0.0085 0.008" pos="-0 -0.001 0.012"/>
-                                <site name="lh_index_tip" pos="-0 -0.0075 0.018" zaxis="-0 -1 0.35" size="0.004" rgba="1 0.3 0.1 1"/>
+                                <geom contype="1" conaffinity="1" condim="4" friction="4.0 0.005 0.0001" rgba="0.2 0.2 0.2 1" type="capsule" size="0.0085 0.008" pos="0 -0.001 0.012"/>
+                                <site name="lh_index_tip" pos="0 -0.0075 0.018" zaxis="0 -1 0.35" size="0.004" rgba="1 0.3 0.1 1"/>
                               </body>
                             </body>
                           </body>
                         </body>
                         <body name="lh_mfknuckle" pos="-0.011 0 0.099">
-                          <inertial pos="-0 0 0" quat="0.5 0.5 0.5 -0.5" mass="0.008" diaginertia="3.2e-07 2.6e-07 2.6e-07"/>
-                          <joint name="lh_MFJ4" type="hinge" axis="-0 -1 0" range="-0.349066 0.349066" damping="0.05" armature="0.0002" frictionloss="0.01"/>
+                          <inertial pos="0 0 0" quat="0.5 0.5 0.5 -0.5" mass="0.008" diaginertia="3.2e-07 2.6e-07 2.6e-07"/>
+                          <joint name="lh_MFJ4" type="hinge" axis="0 1 0" range="-0.349066 0.349066" damping="0.05" armature="0.0002" frictionloss="0.01"/>
                           <geom contype="1" conaffinity="1" condim="4" friction="4.0 0.005 0.0001" rgba="0.2 0.2 0.2 1" type="cylinder" size="0.009 0.009" quat="1 0 1 0"/>
                           <body name="lh_mfproximal">
-                            <inertial pos="-0 0 0.0225" quat="1 0 0 -1" mass="0.03" diaginertia="1e-05 9.8e-06 1.8e-06"/>
+                            <inertial pos="0 0 0.0225" quat="1 0 0 -1" mass="0.03" diaginertia="1e-05 9.8e-06 1.8e-06"/>
                             <joint name="lh_MFJ3" type="hinge" axis="1 0 0" range="-0.261799 1.5708" damping="0.05" armature="0.0002" frictionloss="0.01"/>
-                            <geom contype="1" conaffinity="1" condim="4" friction="4.0 0.005 0.0001" rgba="0.2 0.2 0.2 1" type="capsule" size="0.009 0.02" pos="-0 0 0.025"/>
+                            <geom contype="1" conaffinity="1" condim="4" friction="4.0 0.005 0.0001" rgba="0.2 0.2 0.2 1" type="capsule" size="0.009 0.02" pos="0 0 0.025"/>
                             <body name="lh_mfmiddle" pos="0 0 0.045">
-                              <inertial pos="-0 0 0.0125" quat="1 0 0 -1" mass="0.017" diaginertia="2.7e-06 2.6e-06 8.7e-07"/>
+                              <inertial pos="0 0 0.0125" quat="1 0 0 -1" mass="0.017" diaginertia="2.7e-06 2.6e-06 8.7e-07"/>
                               <joint name="lh_MFJ2" type="hinge" axis="1 0 0" range="0 1.5708" damping="0.05" armature="0.0002" frictionloss="0.01"/>
-                              <geom contype="1" conaffinity="1" condim="4" friction="4.0 0.005 0.0001" rgba="0.2 0.2 0.2 1" type="capsule" size="0.009 0.0125" pos="-0 0 0.0125"/>
+                              <geom contype="1" conaffinity="1" condim="4" friction="4.0 0.005 0.0001" rgba="0.2 0.2 0.2 1" type="capsule" size="0.009 0.0125" pos="0 0 0.0125"/>
                               <body name="lh_mfdistal" pos="0 0 0.025">
-                                <inertial pos="-0 0 0.0130769" quat="1 0 0 -1" mass="0.013" diaginertia="1.28092e-06 1.12092e-06 5.3e-07"/>
+                                <inertial pos="0 0 0.0130769" quat="1 0 0 -1" mass="0.013" diaginertia="1.28092e-06 1.12092e-06 5.3e-07"/>
                                 <joint name="lh_MFJ1" type="hinge" axis="1 0 0" range="0 1.5708" damping="0.05" armature="0.0002" frictionloss="0.01"/>
-                                <geom contype="1" conaffinity="1" condim="4" friction="4.0 0.005 0.0001" rgba="0.2 0.2 0.2 1" type="capsule" size="0.0085 0.008" pos="-0 -0.001 0.012"/>
-                                <site name="lh_middle_tip" pos="-0 -0.0075 0.018" zaxis="-0 -1 0.35" size="0.004" rgba="1 0.3 0.1 1"/>
+                                <geom contype="1" conaffinity="1" condim="4" friction="4.0 0.005 0.0001" rgba="0.2 0.2 0.2 1" type="capsule" size="0.0085 0.008" pos="0 -0.001 0.012"/>
+                                <site name="lh_middle_tip" pos="0 -0.0075 0.018" zaxis="0 -1 0.35" size="0.004" rgba="1 0.3 0.1 1"/>
                               </body>
                             </body>
                           </body>
                         </body>
                         <body name="lh_rfknuckle" pos="0.011 0 0.095">
-                          <inertial pos="-0 0 0" quat="0.5 0.5 0.5 -0.5" mass="0.008" diaginertia="3.2e-07 2.6e-07 2.6e-07"/>
-                          <joint name="lh_RFJ4" type="hinge" axis="-0 1 0" range="-0.349066 0.349066" damping="0.05" armature="0.0002" frictionloss="0.01"/>
+                          <inertial pos="0 0 0" quat="0.5 0.5 0.5 -0.5" mass="0.008" diaginertia="3.2e-07 2.6e-07 2.6e-07"/>
+                          <joint name="lh_RFJ4" type="hinge" axis="0 -1 0" range="-0.349066 0.349066" damping="0.05" armature="0.0002" frictionloss="0.01"/>
                           <geom contype="1" conaffinity="1" condim="4" friction="4.0 0.005 0.0001" rgba="0.2 0.2 0.2 1" type="cylinder" size="0.009 0.009" quat="1 0 1 0"/>
                           <body name="lh_rfproximal">
-                            <inertial pos="-0 0 0.0225" quat="1 0 0 -1" mass="0.03" diaginertia="1e-05 9.8e-06 1.8e-06"/>
+                            <inertial pos="0 0 0.0225" quat="1 0 0 -1" mass="0.03" diaginertia="1e-05 9.8e-06 1.8e-06"/>
                             <joint name="lh_RFJ3" type="hinge" axis="1 0 0" range="-0.261799 1.5708" damping="0.05" armature="0.0002" frictionloss="0.01"/>
-                            <geom contype="1" conaffinity="1" condim="4" friction="4.0 0.005 0.0001" rgba="0.2 0.2 0.2 1" type="capsule" size="0.009 0.02" pos="-0 0 0.025"/>
+                            <geom contype="1" conaffinity="1" condim="4" friction="4.0 0.005 0.0001" rgba="0.2 0.2 0.2 1" type="capsule" size="0.009 0.02" pos="0 0 0.025"/>
                             <body name="lh_rfmiddle" pos="0 0 0.045">
-                              <inertial pos="-0 0 0.0125" quat="1 0 0 -1" mass="0.017" diaginertia="2.7e-06 2.6e-06 8.7e-07"/>
+                              <inertial pos="0 0 0.0125" quat="1 0 0 -1" mass="0.017" diaginertia="2.7e-06 2.6e-06 8.7e-07"/>
                               <joint name="lh_RFJ2" type="hinge" axis="1 0 0" range="0 1.5708" damping="0.05" armature="0.0002" frictionloss="0.01"/>
-                              <geom contype="1" conaffinity="1" condim="4" friction="4.0 0.005 0.0001" rgba="0.2 0.2 0.2 1" type="capsule" size="0.009 0.0125" pos="-0 0 0.0125"/>
+                              <geom contype="1" conaffinity="1" condim="4" friction="4.0 0.005 0.0001" rgba="0.2 0.2 0.2 1" type="capsule" size="0.009 0.0125" pos="0 0 0.0125"/>
                               <body name="lh_rfdistal" pos="0 0 0.025">
-                                <inertial pos="-0 0 0.0130769" quat="1 0 0 -1" mass="0.013" diaginertia="1.28092e-06 1.12092e-06 5.3e-07"/>
+                                <inertial pos="0 0 0.0130769" quat="1 0 0 -1" mass="0.013" diaginertia="1.28092e-06 1.12092e-06 5.3e-07"/>
                                 <joint name="lh_RFJ1" type="hinge" axis="1 0 0" range="0 1.5708" damping="0.05" armature="0.0002" frictionloss="0.01"/>
-                                <geom contype="1" conaffinity="1" condim="4" friction="4.0 0.005 0.0001" rgba="0.2 0.2 0.2 1" type="capsule" size="0.0085 0.008" pos="-0 -0.001 0.012"/>
-                                <site name="lh_ring_tip" pos="-0 -0.0075 0.018" zaxis="-0 -1 0.35" size="0.004" rgba="1 0.3 0.1 1"/>
+                                <geom contype="1" conaffinity="1" condim="4" friction="4.0 0.005 0.0001" rgba="0.2 0.2 0.2 1" type="capsule" size="0.0085 0.008" pos="0 -0.001 0.012"/>
+                                <site name="lh_ring_tip" pos="0 -0.0075 0.018" zaxis="0 -1 0.35" size="0.004" rgba="1 0.3 0.1 1"/>
                               </body>
                             </body>
                           </body>
                         </body>
                         <body name="lh_lfmetacarpal" pos="0.033 0 0.02071">
-                          <inertial pos="-0 0 0.04" quat="1 0 0 -1" mass="0.03" diaginertia="1.638e-05 1.45e-05 4.272e-06"/>
+                          <inertial pos="0 0 0.04" quat="1 0 0 -1" mass="0.03" diaginertia="1.638e-05 1.45e-05 4.272e-06"/>
                           <joint name="lh_LFJ5" type="hinge" axis="0.573576 0 -0.819152" range="0 0.785398" damping="0.05" armature="0.0002" frictionloss="0.01"/>
                           <geom contype="1" conaffinity="1" condim="4" friction="4.0 0.005 0.0001" rgba="0.2 0.2 0.2 1" type="box" size="0.011 0.012 0.025" pos="-0.002 0 0.033"/>
-                          <site name="lh_little_mcp" pos="-0 -0.011 0.05779" zaxis="-0 -1 0" size="0.004" rgba="1 0.3 0.1 1"/>
-                          <body name="lh_lfknuckle" pos="-0 0 0.06579">
-                            <inertial pos="-0 0 0" quat="0.5 0.5 0.5 -0.5" mass="0.008" diaginertia="3.2e-07 2.6e-07 2.6e-07"/>
-                            <joint name="lh_LFJ4" type="hinge" axis="-0 1 0" range="-0.349066 0.349066" damping="0.05" armature="0.0002" frictionloss="0.01"/>
+                          <site name="lh_little_mcp" pos="0 -0.011 0.05779" zaxis="0 -1 0" size="0.004" rgba="1 0.3 0.1 1"/>
+                          <body name="lh_lfknuckle" pos="0 0 0.06579">
+                            <inertial pos="0 0 0" quat="0.5 0.5 0.5 -0.5" mass="0.008" diaginertia="3.2e-07 2.6e-07 2.6e-07"/>
+                            <joint name="lh_LFJ4" type="hinge" axis="0 -1 0" range="-0.349066 0.349066" damping="0.05" armature="0.0002" frictionloss="0.01"/>
                             <geom contype="1" conaffinity="1" condim="4" friction="4.0 0.005 0.0001" rgba="0.2 0.2 0.2 1" type="cylinder" size="0.009 0.009" quat="1 0 1 0"/>
                             <body name="lh_lfproximal">
-                              <inertial pos="-0 0 0.0225" quat="1 0 0 -1" mass="0.03" diaginertia="1e-05 9.8e-06 1.8e-06"/>
+                              <inertial pos="0 0 0.0225" quat="1 0 0 -1" mass="0.03" diaginertia="1e-05 9.8e-06 1.8e-06"/>
                               <joint name="lh_LFJ3" type="hinge" axis="1 0 0" range="-0.261799 1.5708" damping="0.05" armature="0.0002" frictionloss="0.01"/>
-                              <geom contype="1" conaffinity="1" condim="4" friction="4.0 0.005 0.0001" rgba="0.2 0.2 0.2 1" type="capsule" size="0.009 0.02" pos="-0 0 0.025"/>
+                              <geom contype="1" conaffinity="1" condim="4" friction="4.0 0.005 0.0001" rgba="0.2 0.2 0.2 1" type="capsule" size="0.009 0.02" pos="0 0 0.025"/>
                               <body name="lh_lfmiddle" pos="0 0 0.045">
-                                <inertial pos="-0 0 0.0125" quat="1 0 0 -1" mass="0.017" diaginertia="2.7e-06 2.6e-06 8.7e-07"/>
+                                <inertial pos="0 0 0.0125" quat="1 0 0 -1" mass="0.017" diaginertia="2.7e-06 2.6e-06 8.7e-07"/>
                                 <joint name="lh_LFJ2" type="hinge" axis="1 0 0" range="0 1.5708" damping="0.05" armature="0.0002" frictionloss="0.01"/>
-                                <geom contype="1" conaffinity="1" condim="4" friction="4.0 0.005 0.0001" rgba="0.2 0.2 0.2 1" type="capsule" size="0.009 0.0125" pos="-0 0 0.0125"/>
+                                <geom contype="1" conaffinity="1" condim="4" friction="4.0 0.005 0.0001" rgba="0.2 0.2 0.2 1" type="capsule" size="0.009 0.0125" pos="0 0 0.0125"/>
                                 <body name="lh_lfdistal" pos="0 0 0.025">
-                                  <inertial pos="-0 0 0.0130769" quat="1 0 0 -1" mass="0.013" diaginertia="1.28092e-06 1.12092e-06 5.3e-07"/>
+                                  <inertial pos="0 0 0.0130769" quat="1 0 0 -1" mass="0.013" diaginertia="1.28092e-06 1.12092e-06 5.3e-07"/>
                                   <joint name="lh_LFJ1" type="hinge" axis="1 0 0" range="0 1.5708" damping="0.05" armature="0.0002" frictionloss="0.01"/>
-                                  <geom contype="1" conaffinity="1" condim="4" friction="4.0 0.005 0.0001" rgba="0.2 0.2 0.2 1" type="capsule" size="0.0085 0.008" pos="-0 -0.001 0.012"/>
-                                  <site name="lh_little_tip" pos="-0 -0.0075 0.018" zaxis="-0 -1 0.35" size="0.004" rgba="1 0.3 0.1 1"/>
+                                  <geom contype="1" conaffinity="1" condim="4" friction="4.0 0.005 0.0001" rgba="0.2 0.2 0.2 1" type="capsule" size="0.0085 0.008" pos="0 -0.001 0.012"/>
+                                  <site name="lh_little_tip" pos="0 -0.0075 0.018" zaxis="0 -1 0.35" size="0.004" rgba="1 0.3 0.1 1"/>
                                 </body>
                               </body>
                             </body>
                           </body>
                         </body>
                         <body name="lh_thbase" pos="-0.034 -0.00858 0.029" quat="0 -0.382683 0 0.92388">
-                          <inertial pos="-0 0 0" quat="1 0 0 0" mass="0.01" diaginertia="1.6e-07 1.6e-07 1.6e-07"/>
+                          <inertial pos="0 0 0" quat="1 0 0 0" mass="0.01" diaginertia="1.6e-07 1.6e-07 1.6e-07"/>
                           <joint name="lh_THJ5" type="hinge" axis="0 0 1" range="-1.0472 1.0472" damping="0.05" armature="0.0002" frictionloss="0.01"/>
                           <geom contype="1" conaffinity="1" condim="4" friction="4.0 0.005 0.0001" rgba="0.2 0.2 0.2 1" type="sphere" size="0.013"/>
                           <body name="lh_thproximal">
-                            <inertial pos="-0 0 0.019" quat="1 0 0 0" mass="0.04" diaginertia="1.36e-05 1.36e-05 3.13e-06"/>
+                            <inertial pos="0 0 0.019" quat="1 0 0 0" mass="0.04" diaginertia="1.36e-05 1.36e-05 3.13e-06"/>
                             <joint name="lh_THJ4" type="hinge" axis="-1 0 0" range="0 1.22173" damping="0.05" armature="0.0002" frictionloss="0.01"/>
-                            <geom contype="1" conaffinity="1" condim="4" friction="4.0 0.005 0.0001" rgba="0.2 0.2 0.2 1" type="capsule" size="0.0105 0.009" pos="-0 0 0.02"/>
+                            <geom contype="1" conaffinity="1" condim="4" friction="4.0 0.005 0.0001" rgba="0.2 0.2 0.2 1" type="capsule" size="0.0105 0.009" pos="0 0 0.02"/>
                             <body name="lh_thhub" pos="0 0 0.038">
-                              <inertial pos="-0 0 0" quat="1 0 0 0" mass="0.005" diaginertia="1e-06 1e-06 3e-07"/>
+                              <inertial pos="0 0 0" quat="1 0 0 0" mass="0.005" diaginertia="1e-06 1e-06 3e-07"/>
                               <joint name="lh_THJ3" type="hinge" axis="-1 0 0" range="-0.20944 0.20944" damping="0.05" armature="0.0002" frictionloss="0.01"/>
                               <geom contype="1" conaffinity="1" condim="4" friction="4.0 0.005 0.0001" rgba="0.2 0.2 0.2 1" type="sphere" size="0.011"/>
                               <body name="lh_thmiddle">
-                                <inertial pos="-0 0 0.016" quat="1 0 0 0" mass="0.02" diaginertia="5.1e-06 5.1e-06 1.21e-06"/>
+                                <inertial pos="0 0 0.016" quat="1 0 0 0" mass="0.02" diaginertia="5.1e-06 5.1e-06 1.21e-06"/>
                                 <joint name="lh_THJ2" type="hinge" axis="0 -1 0" range="-0.698132 0.698132" damping="0.05" armature="0.0002" frictionloss="0.01"/>
-                                <geom contype="1" conaffinity="1" condim="4" friction="4.0 0.005 0.0001" rgba="0.2 0.2 0.2 1" type="capsule" size="0.009 0.009" pos="-0 0 0.012"/>
+                                <geom contype="1" conaffinity="1" condim="4" friction="4.0 0.005 0.0001" rgba="0.2 0.2 0.2 1" type="capsule" size="0.009 0.009" pos="0 0 0.012"/>
                                 <body name="lh_thdistal" pos="0 0 0.032" quat="1 0 0 -1">
-                                  <inertial pos="-0 0 0.0145588" quat="1 0 0 -1" mass="0.017" diaginertia="2.37794e-06 2.27794e-06 1e-06"/>
+                                  <inertial pos="0 0 0.0145588" quat="1 0 0 -1" mass="0.017" diaginertia="2.37794e-06 2.27794e-06 1e-06"/>
                                   <joint name="lh_THJ1" type="hinge" axis="1 0 0" range="-0.261799 1.5708" damping="0.05" armature="0.0002" frictionloss="0.01"/>
-                                  <geom contype="1" conaffinity="1" condim="4" friction="4.0 0.005 0.0001" rgba="0.2 0.2 0.2 1" type="capsule" size="0.0095 0.009" pos="-0 -0.001 0.013"/>
-                                  <site name="lh_thumb_tip" pos="-0 -0.0085 0.021" zaxis="-0 -1 0.35" size="0.004" rgba="1 0.3 0.1 1"/>
+                                  <geom contype="1" conaffinity="1" condim="4" friction="4.0 0.005 0.0001" rgba="0.2 0.2 0.2 1" type="capsule" size="0.0095 0.009" pos="0 -0.001 0.013"/>
+                                  <site name="lh_thumb_tip" pos="0 -0.0085 0.021" zaxis="0 -1 0.35" size="0.004" rgba="1 0.3 0.1 1"/>
                                 </body>
                               </body>
                             </body>
@@ -193,10 +193,10 @@
             </body>
           </body>
         </body>
-        <body name="right_shoulder_pitch_link" pos="0.0039563 -0.10022 0.24778" quat="0.990264 -0.139201 1.38722e-05 9.86868e-05">
+        <body name="right_shoulder_pitch_link" pos="0.0039563 -0.10021 0.24778" quat="0.990264 -0.139201 1.38722e-05 9.86868e-05">
           <inertial pos="0 -0.035892 -0.011628" quat="0.654152 -0.0130458 -0.326267 -0.68225" mass="0.718" diaginertia="0.000465864 0.000432842 0.000406394"/>
           <joint name="right_shoulder_pitch_joint" type="hinge" axis="0 1 0" range="-3.0892 2.6704" damping="1" armature="0.01" frictionloss="0.3"/>
-          <geom contype="1" conaffinity="1" rgba="0.7 0.7 0.7 1" type="cylinder" size="0.03 0.025" pos="0 -0.04 -0.01" quat="0.707107 -0 0.707107 -0"/>
+          <geom contype="1" conaffinity="1" rgba="0.7 0.7 0.7 1" type="cylinder" size="0.03 0.025" pos="0 -0.04 -0.01" quat="0.707107 0 0.707107 0"/>
           <body name="right_shoulder_roll_link" pos="0 -0.038 -0.013831" quat="0.990268 0.139172 0 0">
             <inertial pos="-0.000227 -0.00727 -0.063243" quat="0.701256 0.0196223 -0.00710317 -0.712604" mass="0.643" diaginertia="0.000691311 0.000618011 0.000388977"/>
             <joint name="right_shoulder_roll_joint" type="hinge" axis="1 0 0" range="-2.2515 1.5882" damping="1" armature="0.01" frictionloss="0.3"/>
@@ -204,23 +204,23 @@
             <body name="right_shoulder_yaw_link" pos="0 -0.00624 -0.1032">
               <inertial pos="0.010773 0.002949 -0.072009" quat="0.716879 0.0964829 -0.0679942 -0.687134" mass="0.734" diaginertia="0.00106187 0.00103217 0.000400661"/>
               <joint name="right_shoulder_yaw_joint" type="hinge" axis="0 0 1" range="-2.618 2.618" damping="1" armature="0.01" frictionloss="0.3"/>
-              <geom contype="1" conaffinity="1" rgba="0.7 0.7 0.7 1" type="capsule" size="0.03" fromto="0 -0 -0.02 0.012 -0 -0.075"/>
+              <geom contype="1" conaffinity="1" rgba="0.7 0.7 0.7 1" type="capsule" size="0.03" fromto="0 0 -0.02 0.012 0 -0.075"/>
               <body name="right_elbow_link" pos="0.015783 0 -0.080518">
                 <inertial pos="0.064956 -0.004454 -0.010062" quat="0.541765 -0.636132 0.388821 -0.388129" mass="0.6" diaginertia="0.000443035 0.000421612 0.000259353"/>
                 <joint name="right_elbow_joint" type="hinge" axis="0 1 0" range="-1.0472 2.0944" damping="1" armature="0.01" frictionloss="0.3"/>
-                <geom contype="1" conaffinity="1" rgba="0.7 0.7 0.7 1" type="capsule" size="0.028" fromto="0.02 -0 -0.004 0.085 -0 -0.01"/>
+                <geom contype="1" conaffinity="1" rgba="0.7 0.7 0.7 1" type="capsule" size="0.028" fromto="0.02 0 -0.004 0.085 0 -0.01"/>
                 <body name="right_wrist_roll_link" pos="0.1 -0.00188791 -0.01">
                   <inertial pos="0.0171394 -0.000537591 4.8864e-07" quat="0.575338 -0.411667 -0.574906 -0.411094" mass="0.085445" diaginertia="5.48211e-05 4.96646e-05 3.57798e-05"/>
                   <joint name="right_wrist_roll_joint" type="hinge" axis="1 0 0" range="-1.97222 1.97222" damping="1" armature="0.01" frictionloss="0.3"/>
-                  <geom contype="1" conaffinity="1" rgba="0.7 0.7 0.7 1" type="capsule" size="0.025" fromto="0 -0 0 0.03 -0 0"/>
+                  <geom contype="1" conaffinity="1" rgba="0.7 0.7 0.7 1" type="capsule" size="0.025" fromto="0 0 0 0.03 0 0"/>
                   <body name="right_wrist_pitch_link" pos="0.038 0 0">
                     <inertial pos="0.0229999 0.00111685 -0.00111658" quat="0.249998 -0.661363 0.293036 -0.643608" mass="0.48405" diaginertia="0.000430353 0.000429873 0.000164648"/>
                     <joint name="right_wrist_pitch_joint" type="hinge" axis="0 1 0" range="-1.61443 1.61443" damping="1" armature="0.01" frictionloss="0.3"/>
-                    <geom contype="1" conaffinity="1" rgba="0.7 0.7 0.7 1" type="capsule" size="0.025" fromto="0 -0 0 0.04 -0 0"/>
+                    <geom contype="1" conaffinity="1" rgba="0.7 0.7 0.7 1" type="capsule" size="0.025" fromto="0 0 0 0.04 0 0"/>
                     <body name="right_wrist_yaw_link" pos="0.046 0 0">
                       <inertial pos="0.0708244 -0.000191745 0.00161742" quat="0.510571 -0.526295 0.468078 -0.493188" mass="0.254576" diaginertia="0.000646113 0.000559993 0.000147566"/>
                       <joint name="right_wrist_yaw_joint" type="hinge" axis="0 0 1" range="-1.61443 1.61443" damping="1" armature="0.01" frictionloss="0.3"/>
-                      <geom contype="1" conaffinity="1" rgba="0.7 0.7 0.7 1" type="cylinder" size="0.025 0.012" pos="0.03 -0 0" quat="0.707107 -0 0.707107 -0"/>
+                      <geom contype="1" conaffinity="1" rgba="0.7 0.7 0.7 1" type="cylinder" size="0.025 0.012" pos="0.03 0 0" quat="0.707107 0 0.707107 0"/>
                       <body name="rh_palm" pos="0.045 0 0" quat="0 1 0 1">
                         <inertial pos="0 0 0.035" quat="1 0 0 1" mass="0.3" diaginertia="0.0005287 0.0003581 0.000191"/>
                         <site name="right_wrist" pos="0 0 0" size="0.006" rgba="0 0.6 1 1"/>

@@ -1,0 +1,83 @@
+"""Stable placement (DexMan §3.3): rapier simulation of perturbed candidates on the table."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from dexman import sim
+from dexman.errors import InvalidInputError
+
+trimesh = pytest.importorskip("trimesh")
+
+
+def pose(rotvec, t):
+    T = np.eye(4)
+    T[:3, :3] = Rotation.from_rotvec(rotvec).as_matrix()
+    T[:3, 3] = t
+    return T
+
+
+def angle(Ra, Rb):
+    return np.linalg.norm(Rotation.from_matrix(Ra @ Rb.T).as_rotvec())
+
+
+def test_a_resting_box_stays_put_on_the_table():
+    box = trimesh.creation.box(extents=(0.2, 0.1, 0.04))
+    res = sim.sample_stable_pose(box, pose([0, 0, 0.3], [0.4, -0.1, 0.9]), 0.75)
+    assert res.stable and res.chosen == 0 and res.deviation_rad < 0.02
+    assert len(res.candidates) == 21
+    low = (box.vertices @ res.T[:3, :3].T + res.T[:3, 3])[:, 2].min()
+    assert low == pytest.approx(0.75, abs=3e-3)  # resting on the table top
+    np.testing.assert_allclose(res.T[:2, 3], [0.4, -0.1], atol=5e-3)  # not sliding away
+    assert res.candidates[0].final_speed < 0.05
+
+
+def test_a_toppling_object_is_replaced_by_a_stable_nearby_pose():
+    tall = trimesh.creation.box(extents=(0.04, 0.04, 0.2))
+    T = pose([0.5, 0, 0], [0.3, 0, 0.9])  # tilted past its tipping angle (~0.2 rad)
+    asis = sim.sample_stable_pose(tall, T, 0.75, n_samples=0)
+    assert len(asis.candidates) == 1 and not asis.stable
+    assert asis.candidates[0].settle_angle_rad > 0.75
+    res = sim.sample_stable_pose(tall, T, 0.75, seed=0)
+    assert res.stable and res.chosen > 0
+    best = min(c.deviation_rad for c in res.candidates if c.stable)
+    assert res.deviation_rad == best
+    np.testing.assert_allclose(angle(res.T[:3, :3], T[:3, :3]), res.deviation_rad, atol=1e-9)
+    for c in res.candidates[1:]:
+        assert c.perturbation_rad <= np.pi / 4 + 1e-12
+        assert c.stable == (c.settle_angle_rad <= 0.75)
+
+
+def test_results_depend_on_the_seed_only():
+    tall = trimesh.creation.box(extents=(0.04, 0.04, 0.2))
+    T = pose([0.5, 0, 0], [0.3, 0, 0.9])
+    a = sim.sample_stable_pose(tall, T, 0.75, seed=5)
+    b = sim.sample_stable_pose(tall, T, 0.75, seed=5)
+    c = sim.sample_stable_pose(tall, T, 0.75, seed=6)
+    np.testing.assert_array_equal(a.T, b.T)
+    assert a.chosen == b.chosen
+    assert not np.array_equal(
+        np.stack([x.start for x in a.candidates]), np.stack([x.start for x in c.candidates])
+    )
+
+
+def test_real_meshes_standing_upright_are_stable(ycb_mesh):
+    res = sim.sample_stable_pose(ycb_mesh, pose([0, 0, 0], [0.3, 0.0, 1.0]), 0.75)
+    assert res.stable and res.deviation_rad < 0.1
+
+
+def test_bad_input():
+    box = trimesh.creation.box()
+    with pytest.raises(InvalidInputError, match="T_init"):
+        sim.sample_stable_pose(box, np.eye(4) * 2, 0.75)
+    with pytest.raises(InvalidInputError, match="mesh"):
+        sim.sample_stable_pose(np.zeros((0, 3)), np.eye(4), 0.75)
+    with pytest.raises(InvalidInputError, match="hull"):
+        flat = np.c_[np.random.default_rng(0).random((10, 2)), np.zeros(10)]
+        sim.sample_stable_pose(flat, np.eye(4), 0.75)
+    with pytest.raises(InvalidInputError, match="max_angle"):
+        sim.sample_stable_pose(box, np.eye(4), 0.75, max_angle=4.0)
+    with pytest.raises(InvalidInputError, match="table_height"):
+        sim.sample_stable_pose(box, np.eye(4), float("nan"))
