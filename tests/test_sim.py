@@ -36,12 +36,12 @@ def test_a_resting_box_stays_put_on_the_table():
 
 def test_a_toppling_object_is_replaced_by_a_stable_nearby_pose():
     tall = trimesh.creation.box(extents=(0.04, 0.04, 0.2))
-    T = pose([0.5, 0, 0], [0.3, 0, 0.9])  # tilted past its tipping angle (~0.2 rad)
+    T = pose([0.3, 0, 0], [0.3, 0, 0.9])  # tilted past its tipping angle (~0.2 rad)
     asis = sim.sample_stable_pose(tall, T, 0.75, n_samples=0)
     assert len(asis.candidates) == 1 and not asis.stable
     assert asis.candidates[0].settle_angle_rad > 0.75
     res = sim.sample_stable_pose(tall, T, 0.75, seed=0)
-    assert res.stable and res.chosen > 0
+    assert res.stable and res.chosen > 0 and res.deviation_rad <= 0.75
     best = min(c.deviation_rad for c in res.candidates if c.stable)
     assert res.deviation_rad == best
     np.testing.assert_allclose(angle(res.T[:3, :3], T[:3, :3]), res.deviation_rad, atol=1e-9)

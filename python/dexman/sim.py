@@ -39,7 +39,7 @@ class PlacementCandidate:
     deviation_rad: float
     """Rotation between ``end`` and the original pose."""
     stable: bool
-    """``settle_angle_rad`` is within the stability threshold."""
+    """It settled: ``settle_angle_rad`` is within the stability threshold."""
 
 
 @dataclass(frozen=True)
@@ -49,7 +49,8 @@ class StablePose:
     T: np.ndarray
     """``(4, 4)`` the chosen settled object-to-world pose."""
     stable: bool
-    """Whether any candidate was stable (if none was, ``T`` is the least-turning one's end)."""
+    """The chosen candidate settled and ended within ``stable_angle`` of the original pose (the
+    paper's criterion). When no candidate settled, ``T`` is the least-turning one's end."""
     deviation_rad: float
     """Rotation between ``T`` and the original pose."""
     chosen: int
@@ -83,10 +84,12 @@ def sample_stable_pose(
 
     The original pose and ``n_samples`` random rotations of it (about random axes through
     the object's origin, angles uniform in ``[-max_angle, max_angle]``) are each lowered onto
-    the table (lowest point 1 mm above it), simulated for ``steps`` control steps under
-    gravity, and called stable when they turned by at most ``stable_angle`` radians while
-    settling. The answer is the settled pose of the stable candidate with the least rotation
-    from ``T_init``. ``n_samples=0`` places the object as it is. Candidates run in parallel;
+    the table (lowest point 1 mm above it) and simulated for ``steps`` control steps under
+    gravity; a candidate settles when it turns by at most ``stable_angle`` radians on the way.
+    The answer is the settled pose of the settling candidate with the least rotation from
+    ``T_init``; it is stable when that rotation is at most ``stable_angle`` too (DexMan's
+    criterion: the object settles within 0.75 rad of its estimated pose). ``n_samples=0``
+    places the object as it is. Candidates run in parallel;
     the result depends only on the inputs and ``seed``.
 
     Args:

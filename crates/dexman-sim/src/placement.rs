@@ -1,11 +1,13 @@
 //! Stable initial placement of an object on the table (DexMan §3.3, Tab. 4).
 //!
 //! The object's pose is perturbed by random rotations about random axes (up to `max_angle`),
-//! each candidate is lowered onto the table, simulated under gravity for `steps` control steps,
-//! and judged stable when it turned by at most `stable_angle` while settling. The result is the
-//! settled pose of the stable candidate closest in rotation to the original pose. Candidate 0
-//! is the original pose itself, so `n_samples = 0` places the object as it is. Candidates are
-//! simulated in parallel, one rapier world each; results do not depend on the thread count.
+//! each candidate is lowered onto the table and simulated under gravity for `steps` control
+//! steps; a candidate *settles* when it turned by at most `stable_angle` on the way. The result
+//! is the settled pose of the settling candidate closest in rotation to the original pose, and
+//! it is *stable*, as the paper counts it, when that pose is within `stable_angle` of the
+//! original. Candidate 0 is the original pose itself, so `n_samples = 0` places the object as
+//! it is. Candidates are simulated in parallel, one rapier world each; results do not depend
+//! on the thread count.
 
 use crate::error::{invalid, Result};
 use dexman_geom::types::{check_points, rotation_angle};
@@ -72,6 +74,7 @@ pub struct Candidate {
     /// Linear (m/s) and angular (rad/s) speed at the end.
     pub final_speed: f64,
     pub final_angular_speed: f64,
+    /// Turned by at most `stable_angle` while settling.
     pub stable: bool,
     /// Rotation between `end` and the original pose, radians.
     pub deviation: f64,
@@ -82,7 +85,8 @@ pub struct Candidate {
 pub struct Placement {
     /// The chosen settled pose (object-to-world).
     pub pose: Rigid,
-    /// Whether any candidate was stable; if none was, `pose` is the least-turning candidate's.
+    /// The chosen candidate settled and ended within `stable_angle` of the original pose. When
+    /// no candidate settled, `pose` is the least-turning candidate's and this is false.
     pub stable: bool,
     /// Rotation between `pose` and the original pose, radians.
     pub deviation: f64,
@@ -255,7 +259,7 @@ pub fn sample_stable_pose(
     };
     Ok(Placement {
         pose: candidates[chosen].end,
-        stable,
+        stable: stable && candidates[chosen].deviation <= o.stable_angle,
         deviation: candidates[chosen].deviation,
         chosen,
         candidates,
