@@ -81,3 +81,53 @@ def test_bad_input():
         sim.sample_stable_pose(box, np.eye(4), 0.75, max_angle=4.0)
     with pytest.raises(InvalidInputError, match="table_height"):
         sim.sample_stable_pose(box, np.eye(4), float("nan"))
+
+
+def test_scene_round_trips_and_loads_in_mujoco(tmp_path):
+    mujoco = pytest.importorskip("mujoco")
+    box = trimesh.creation.box(extents=(0.1, 0.06, 0.04))
+    can = trimesh.creation.cylinder(radius=0.03, height=0.1, sections=16)
+    scene = sim.Scene(
+        table=sim.Table(height=0.7, center=(0.45, 0.0), size=(0.8, 1.0)),
+        objects=[
+            sim.SceneObject("box", box.vertices, box.faces, pose([0, 0, 0.3], [0.4, 0.1, 0.721])),
+            sim.SceneObject("can", can.vertices, can.faces, pose([0, 0, 0], [0.5, -0.1, 0.751])),
+        ],
+        robot_base=pose([0, 0, 0], [0.0, 0.0, -0.05]),
+    )
+    scene.save(tmp_path / "s")
+    back = sim.Scene.load(tmp_path / "s")
+    assert back.table == scene.table and back.robot == "g1_shadow"
+    for a, b in zip(back.objects, scene.objects, strict=True):
+        np.testing.assert_array_equal(a.vertices, b.vertices)
+        np.testing.assert_array_equal(a.pose, b.pose)
+    np.testing.assert_array_equal(back.robot_base, scene.robot_base)
+
+    path = scene.to_mjcf(tmp_path / "scene.xml")
+    m = mujoco.MjModel.from_xml_path(str(path))
+    d = mujoco.MjData(m)
+    assert m.nq == 58 + 2 * 7  # the robot's joints and a free joint per object
+    mujoco.mj_forward(m, d)
+    body = {n: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, n) for n in ("box", "can", "pelvis")}
+    np.testing.assert_allclose(d.xpos[body["box"]], [0.4, 0.1, 0.721], atol=1e-9)
+    np.testing.assert_allclose(d.xpos[body["pelvis"]], [0, 0, 0.793 - 0.05], atol=1e-9)
+    table = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "table")
+    assert d.geom_xpos[table][2] + m.geom_size[table][2] == pytest.approx(0.7)
+    assert m.geom_friction[table][0] == pytest.approx(0.25)
+    for _ in range(240):  # 2 s: the objects come to rest on the table
+        mujoco.mj_step(m, d)
+    assert d.xpos[body["box"]][2] == pytest.approx(0.72, abs=2e-3)
+    assert d.xpos[body["can"]][2] == pytest.approx(0.75, abs=2e-3)
+
+
+def test_scene_rejects_bad_objects():
+    box = trimesh.creation.box()
+    with pytest.raises(InvalidInputError, match="name"):
+        sim.SceneObject("a b", box.vertices, box.faces, np.eye(4))
+    with pytest.raises(InvalidInputError, match="pose"):
+        sim.SceneObject("a", box.vertices, box.faces, np.eye(3))
+    with pytest.raises(InvalidInputError, match="unique"):
+        obj = sim.SceneObject("a", box.vertices, box.faces, np.eye(4))
+        sim.Scene(objects=[obj, obj])
+    with pytest.raises(InvalidInputError, match="table"):
+        sim.Table(size=(0.0, 1.0))

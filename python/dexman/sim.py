@@ -7,17 +7,33 @@ substeps; friction 1.0 for objects and 0.25 for the table, as in the paper's set
 
 from __future__ import annotations
 
+import json
 import math
-from dataclasses import dataclass
+import os
+import tempfile
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from dexman import _core
 from dexman.errors import InvalidInputError
-from dexman.geom import _float, _floats, _nonneg_int, _positive_int
+from dexman.geom import _faces, _float, _floats, _nonneg_int, _positive_int
 
-__all__ = ["PlacementCandidate", "StablePose", "sample_stable_pose"]
+__all__ = [
+    "PlacementCandidate",
+    "Scene",
+    "SceneObject",
+    "StablePose",
+    "Table",
+    "sample_stable_pose",
+]
+
+OBJECT_FRICTION = 1.0
+TABLE_FRICTION = 0.25
+HAND_FRICTION = 4.0
 
 
 @dataclass(frozen=True)
@@ -118,3 +134,159 @@ def sample_stable_pose(
         for k in range(len(flags))
     ]
     return StablePose(T, bool(stable), float(deviation), int(chosen), candidates)
+
+
+# --------------------------------------------------------------------------- scenes
+
+
+@dataclass
+class Table:
+    """A box table: its top at ``height``, centred at ``center`` (x, y), ``size`` (x, y) metres."""
+
+    height: float = 0.75
+    center: tuple[float, float] = (0.45, 0.0)
+    size: tuple[float, float] = (0.8, 1.2)
+    thickness: float = 0.04
+
+    def __post_init__(self) -> None:
+        vals = [self.height, *self.center, *self.size, self.thickness]
+        if not all(np.isfinite(vals)) or min(*self.size, self.thickness) <= 0:
+            raise InvalidInputError(f"table: finite values and positive sizes needed, got {self}")
+
+
+@dataclass
+class SceneObject:
+    """A rigid object: a triangle mesh in its own frame (metres) and its pose in the scene."""
+
+    name: str
+    vertices: np.ndarray
+    """``(V, 3)``."""
+    faces: np.ndarray
+    """``(F, 3)`` int64."""
+    pose: np.ndarray
+    """``(4, 4)`` object-to-world."""
+    density: float = 500.0
+
+    def __post_init__(self) -> None:
+        self.vertices = _floats(self.vertices, "vertices", ("V", 3))
+        self.faces = _faces(self.faces)
+        self.pose = _floats(self.pose, "pose", (4, 4))
+        if not self.name or not self.name.replace("_", "").isalnum():
+            raise InvalidInputError(f"name: letters, digits and _ only, got {self.name!r}")
+        if len(self.vertices) < 4 or self.faces.max(initial=-1) >= len(self.vertices):
+            raise InvalidInputError(f"{self.name}: the mesh needs 4+ vertices and valid faces")
+        if not self.density > 0:
+            raise InvalidInputError(f"density: must be positive, got {self.density}")
+
+
+@dataclass
+class Scene:
+    """What the simulator builds: the robot at its base pose, the table and the objects.
+
+    World frame: z up, the robot facing +x. ``robot`` is a built-in name or an MJCF path.
+    """
+
+    table: Table = field(default_factory=Table)
+    objects: list[SceneObject] = field(default_factory=list)
+    robot: str = "g1_shadow"
+    robot_base: np.ndarray = field(default_factory=lambda: np.eye(4))
+    """``(4, 4)`` pose of the robot description's world frame in the scene."""
+
+    def __post_init__(self) -> None:
+        self.robot_base = _floats(self.robot_base, "robot_base", (4, 4))
+        names = [o.name for o in self.objects]
+        if len(set(names)) != len(names):
+            raise InvalidInputError(f"objects: names must be unique, got {names}")
+
+    def save(self, directory: str | os.PathLike) -> None:
+        """Writes ``scene.json`` and ``scene.npz`` into ``directory``, atomically."""
+        d = Path(directory)
+        d.mkdir(parents=True, exist_ok=True)
+        meta = {
+            "table": {k: getattr(self.table, k) for k in ("height", "center", "size", "thickness")},
+            "robot": self.robot,
+            "objects": [{"name": o.name, "density": o.density} for o in self.objects],
+        }
+        arrays = {"robot_base": self.robot_base}
+        for o in self.objects:
+            arrays[f"{o.name}.vertices"] = o.vertices
+            arrays[f"{o.name}.faces"] = o.faces
+            arrays[f"{o.name}.pose"] = o.pose
+        with tempfile.NamedTemporaryFile(dir=d, suffix=".npz", delete=False) as f:
+            np.savez(f, **arrays)
+        os.replace(f.name, d / "scene.npz")
+        tmp = d / "scene.json.tmp"
+        tmp.write_text(json.dumps(meta, indent=2))
+        os.replace(tmp, d / "scene.json")
+
+    @classmethod
+    def load(cls, directory: str | os.PathLike) -> Scene:
+        d = Path(directory)
+        try:
+            meta = json.loads((d / "scene.json").read_text())
+            with np.load(d / "scene.npz") as z:
+                objects = []
+                for o in meta["objects"]:
+                    n = o["name"]
+                    arrays = z[f"{n}.vertices"], z[f"{n}.faces"], z[f"{n}.pose"]
+                    objects.append(SceneObject(n, *arrays, o["density"]))
+                base = z["robot_base"]
+        except (OSError, KeyError, ValueError) as exc:
+            raise InvalidInputError(f"{d}: not a saved Scene ({exc})") from exc
+        t = meta["table"]
+        table = Table(t["height"], tuple(t["center"]), tuple(t["size"]), t["thickness"])
+        return cls(table, objects, meta["robot"], base)
+
+    def to_mjcf(self, path: str | os.PathLike) -> Path:
+        """Writes the scene as one MJCF file MuJoCo loads: the robot description inlined
+        under a body at ``robot_base``, the table, and each object as a free body with its
+        mesh. Friction: robot hand geoms 4.0 (as described), objects 1.0, table 0.25."""
+        from dexman import robot as robot_mod
+
+        src = robot_mod.load(self.robot).mjcf_path
+        root = ET.parse(src).getroot()
+        root.set("model", "dexman_scene")
+        world = root.find("worldbody")
+        base = ET.Element("body", name="robot_base", pos=_v(self.robot_base[:3, 3]),
+                          quat=_v(_quat(self.robot_base[:3, :3])))  # fmt: skip
+        for child in list(world):
+            world.remove(child)
+            base.append(child)
+        world.append(base)
+        t = self.table
+        world.append(ET.Element(
+            "geom", name="table", type="box",
+            pos=_v([*t.center, t.height - t.thickness / 2]),
+            size=_v([t.size[0] / 2, t.size[1] / 2, t.thickness / 2]),
+            friction=f"{TABLE_FRICTION} 0.005 0.0001", rgba="0.6 0.45 0.3 1",
+        ))  # fmt: skip
+        asset = root.find("asset")
+        if asset is None:
+            asset = ET.Element("asset")
+            root.insert(list(root).index(world), asset)
+        for o in self.objects:
+            asset.append(ET.Element("mesh", name=f"{o.name}_mesh", vertex=_v(o.vertices.ravel()),
+                                    face=" ".join(map(str, o.faces.ravel()))))  # fmt: skip
+            body = ET.SubElement(world, "body", name=o.name, pos=_v(o.pose[:3, 3]),
+                                 quat=_v(_quat(o.pose[:3, :3])))  # fmt: skip
+            ET.SubElement(body, "freejoint", name=f"{o.name}_free")
+            ET.SubElement(body, "geom", type="mesh", mesh=f"{o.name}_mesh",
+                          density=_v([o.density]), friction=f"{OBJECT_FRICTION} 0.005 0.0001",
+                          condim="4")  # fmt: skip
+        out = Path(path)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        ET.ElementTree(root).write(out, encoding="unicode")
+        return out
+
+
+def _v(xs) -> str:
+    return " ".join(f"{float(x) + 0.0:.9g}" for x in xs)
+
+
+def _quat(R: np.ndarray) -> np.ndarray:
+    """(w, x, y, z) of a rotation matrix."""
+    w = math.sqrt(max(0.0, 1 + R[0, 0] + R[1, 1] + R[2, 2])) / 2
+    x = math.copysign(math.sqrt(max(0.0, 1 + R[0, 0] - R[1, 1] - R[2, 2])) / 2, R[2, 1] - R[1, 2])
+    y = math.copysign(math.sqrt(max(0.0, 1 - R[0, 0] + R[1, 1] - R[2, 2])) / 2, R[0, 2] - R[2, 0])
+    z = math.copysign(math.sqrt(max(0.0, 1 - R[0, 0] - R[1, 1] + R[2, 2])) / 2, R[1, 0] - R[0, 1])
+    return np.array([w, x, y, z])
