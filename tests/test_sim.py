@@ -131,3 +131,21 @@ def test_scene_rejects_bad_objects():
         sim.Scene(objects=[obj, obj])
     with pytest.raises(InvalidInputError, match="table"):
         sim.Table(size=(0.0, 1.0))
+
+
+def test_objects_at_rest_stay_put_and_dropped_ones_land(ycb_mesh):
+    can = trimesh.creation.cylinder(radius=0.03, height=0.1, sections=16)
+    v = np.asarray(ycb_mesh.vertices)
+    low = v[:, 2].min()
+    scene = sim.Scene(objects=[
+        sim.SceneObject("can", can.vertices, can.faces, pose([0, 0, 0], [0.3, -0.2, 0.8])),
+        sim.SceneObject("ycb", v, ycb_mesh.faces, pose([0, 0, 0], [0.5, 0.2, 0.75 - low + 0.05])),
+    ])  # fmt: skip
+    traj = scene.simulate_objects(300)  # 10 s
+    assert traj.shape == (301, 2, 4, 4)
+    np.testing.assert_allclose(traj[0], [o.pose for o in scene.objects], atol=1e-9)
+    assert np.linalg.norm(traj[-1, 0, :3, 3] - traj[0, 0, :3, 3]) < 1e-3  # at rest: < 1 mm
+    z_end = traj[-1, 1, 2, 3]
+    assert z_end == pytest.approx(0.75 - low, abs=5e-3)  # the dropped mesh lands on the table
+    dec = scene.simulate_objects(30, decompose=True)
+    assert np.isfinite(dec).all()

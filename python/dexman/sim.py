@@ -198,6 +198,16 @@ class Scene:
         if len(set(names)) != len(names):
             raise InvalidInputError(f"objects: names must be unique, got {names}")
 
+    def simulate_objects(self, steps: int, *, decompose: bool = False) -> np.ndarray:
+        """Object poses ``(steps + 1, O, 4, 4)`` at each control step (1/30 s, 4 substeps) of
+        the table and objects left to themselves under gravity (the robot is not simulated
+        here). Shapes are convex hulls, or convex decompositions with ``decompose``."""
+        t = self.table
+        table = [t.height, *t.center, *t.size, t.thickness]
+        objs = [(o.vertices, o.faces, o.pose, float(o.density), bool(decompose))
+                for o in self.objects]  # fmt: skip
+        return _core.rollout_objects(table, objs, _nonneg_int(steps, "steps", 10**7))
+
     def save(self, directory: str | os.PathLike) -> None:
         """Writes ``scene.json`` and ``scene.npz`` into ``directory``, atomically."""
         d = Path(directory)

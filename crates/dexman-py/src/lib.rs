@@ -681,7 +681,9 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     macro_rules! add_functions {
         ($($f:ident),* $(,)?) => { $(m.add_function(wrap_pyfunction!($f, m)?)?;)* };
     }
-    m.add_function(wrap_pyfunction!(sim::sample_stable_pose, m)?)?; // in dexman.sim
+    // In dexman.sim:
+    m.add_function(wrap_pyfunction!(sim::sample_stable_pose, m)?)?;
+    m.add_function(wrap_pyfunction!(sim::rollout_objects, m)?)?;
     add_functions!(
         nearest_vertices,
         closest_points_on_mesh,

@@ -4,6 +4,7 @@ use crate::conv::*;
 use crate::error::IntoPy;
 use dexman_geom::Rigid;
 use dexman_sim::placement::{sample_stable_pose as place, PlacementOptions};
+use dexman_sim::world::{rollout_objects as rollout, ObjectSpec, Shape, TableSpec, WorldOptions};
 use numpy::{IntoPyArray, PyArray1, PyArray2, PyArray3, PyReadonlyArray2};
 use pyo3::prelude::*;
 
@@ -71,4 +72,63 @@ pub fn sample_stable_pose<'py>(
             .into_pyarray(py),
         vec_out(py, c.iter().map(|c| c.stable).collect()),
     ))
+}
+
+/// Object poses `(steps + 1, O, 4, 4)` of a world of a table (`[height, cx, cy, sx, sy,
+/// thickness]` or None) and objects `(vertices, faces, T (4,4), density, decompose)`.
+#[allow(clippy::type_complexity)]
+#[pyfunction]
+pub fn rollout_objects<'py>(
+    py: Python<'py>,
+    table: Option<[f64; 6]>,
+    objects: Vec<(
+        PyReadonlyArray2<'py, f64>,
+        PyReadonlyArray2<'py, i64>,
+        PyReadonlyArray2<'py, f64>,
+        f64,
+        bool,
+    )>,
+    steps: usize,
+) -> PyResult<Bound<'py, numpy::PyArray4<f64>>> {
+    let table = table.map(|t| TableSpec {
+        height: t[0],
+        center: [t[1], t[2]],
+        size: [t[3], t[4]],
+        thickness: t[5],
+    });
+    let mut specs = Vec::with_capacity(objects.len());
+    for (k, (v, f, t, density, decompose)) in objects.iter().enumerate() {
+        let arg = format!("objects[{k}]");
+        let vertices = points(v, &arg)?.to_vec();
+        let faces = faces(f, &arg)?
+            .iter()
+            .map(|x| x.map(|i| i.clamp(0, u32::MAX as i64) as u32))
+            .collect();
+        let pose = Rigid::from_row_major(&format!("{arg}.pose"), &matrix4(t, &arg)?).py_err()?;
+        let shape = if *decompose {
+            Shape::ConvexDecomposition
+        } else {
+            Shape::ConvexHull
+        };
+        specs.push(ObjectSpec {
+            vertices,
+            faces,
+            pose,
+            density: *density,
+            shape,
+        });
+    }
+    let traj = py
+        .detach(|| rollout(table.as_ref(), &specs, steps, &WorldOptions::default()))
+        .py_err()?;
+    let flat: Vec<f64> = traj
+        .iter()
+        .flatten()
+        .flat_map(|r| r.to_row_major())
+        .collect();
+    Ok(
+        numpy::ndarray::Array4::from_shape_vec((steps + 1, specs.len(), 4, 4), flat)
+            .unwrap()
+            .into_pyarray(py),
+    )
 }

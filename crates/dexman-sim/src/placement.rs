@@ -10,13 +10,13 @@
 //! on the thread count.
 
 use crate::error::{invalid, Result};
+use crate::world::{hull_volume, ObjectSpec, ObjectWorld, Shape, TableSpec, WorldOptions};
 use dexman_geom::types::{check_points, rotation_angle};
 use dexman_geom::{parallel, Rigid, P3};
-use nalgebra::{Rotation3, Unit, UnitQuaternion, Vector3};
+use nalgebra::{Rotation3, Unit, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
-use rapier3d_f64::math::{Pose, Rotation, Vector};
-use rapier3d_f64::prelude::{ColliderBuilder, PhysicsWorld, RigidBodyBuilder};
+use rapier3d_f64::math::Vector;
 
 /// Options of [`sample_stable_pose`]; the defaults are the paper's.
 #[derive(Debug, Clone, Copy)]
@@ -95,23 +95,6 @@ pub struct Placement {
     pub candidates: Vec<Candidate>,
 }
 
-fn to_pose(r: &Rigid) -> Pose {
-    let q = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(r.r));
-    Pose::from_parts(
-        Vector::new(r.t[0], r.t[1], r.t[2]),
-        Rotation::from_xyzw(q.i, q.j, q.k, q.w).normalize(),
-    )
-}
-
-fn from_pose(p: &Pose) -> Rigid {
-    let q = p.rotation;
-    let uq = UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(q.w, q.x, q.y, q.z));
-    Rigid {
-        r: uq.to_rotation_matrix().into_inner(),
-        t: Vector3::new(p.translation.x, p.translation.y, p.translation.z),
-    }
-}
-
 /// Lowest z of the object's points under `pose`.
 fn lowest(points: &[P3], pose: &Rigid) -> f64 {
     points
@@ -121,43 +104,41 @@ fn lowest(points: &[P3], pose: &Rigid) -> f64 {
 }
 
 fn simulate(
-    hull: &[Vector],
     points: &[P3],
     start: &Rigid,
-    table_top: f64,
+    table_height: f64,
     o: &PlacementOptions,
-) -> (Rigid, f64, f64) {
-    let mut world = PhysicsWorld {
-        gravity: Vector::new(0.0, 0.0, -o.gravity),
-        ..PhysicsWorld::default()
-    };
-    world.integration_parameters.dt = o.dt / o.substeps as f64;
-    let c = start.t;
-    // A table much larger than the object, its top at `table_top`, centred under it.
+) -> Result<(Rigid, f64, f64)> {
+    // A table much larger than the object, centred under it.
     let extent = points
         .iter()
         .map(|p| Vector3::new(p[0], p[1], p[2]).norm())
         .fold(0.0, f64::max)
         .max(0.05);
-    world.insert(
-        RigidBodyBuilder::fixed().translation(Vector::new(c[0], c[1], table_top - 0.05)),
-        ColliderBuilder::cuboid(10.0 * extent + 0.5, 10.0 * extent + 0.5, 0.05)
-            .friction(o.table_friction),
-    );
-    let collider = ColliderBuilder::convex_hull(hull)
-        .expect("hull checked by the caller")
-        .density(o.density)
-        .friction(o.object_friction);
-    let (body, _) = world.insert(RigidBodyBuilder::dynamic().pose(to_pose(start)), collider);
-    for _ in 0..o.steps * o.substeps {
-        world.step();
-    }
-    let rb = &world.bodies[body];
-    (
-        from_pose(rb.position()),
-        rb.linvel().length(),
-        rb.angvel().length(),
-    )
+    let table = TableSpec {
+        height: table_height,
+        center: [start.t[0], start.t[1]],
+        size: [20.0 * extent + 1.0, 20.0 * extent + 1.0],
+        thickness: 0.1,
+    };
+    let object = ObjectSpec {
+        vertices: points.to_vec(),
+        faces: vec![],
+        pose: *start,
+        density: o.density,
+        shape: Shape::ConvexHull,
+    };
+    let wo = WorldOptions {
+        dt: o.dt,
+        substeps: o.substeps,
+        gravity: o.gravity,
+        object_friction: o.object_friction,
+        table_friction: o.table_friction,
+    };
+    let mut w = ObjectWorld::new(Some(&table), &[object], &wo)?;
+    w.step(o.steps);
+    let (v, a) = w.object_velocities()[0];
+    Ok((w.object_poses()[0], v.norm(), a.norm()))
 }
 
 /// Samples a stable resting pose near `t_init` (object-to-world; world z up, table top at
@@ -196,8 +177,7 @@ pub fn sample_stable_pose(
         .iter()
         .map(|p| Vector3::new(p[0], p[1], p[2]).norm())
         .fold(0.0, f64::max);
-    let volume =
-        ColliderBuilder::convex_hull(&hull_pts).map_or(0.0, |b| b.density(1.0).build().mass());
+    let volume = hull_volume(&hull_pts);
     if volume.is_nan() || volume <= 1e-9 * extent.powi(3) {
         return Err(invalid(
             "vertices",
@@ -232,7 +212,7 @@ pub fn sample_stable_pose(
     let candidates = parallel::map_range(starts.len(), 1, |k| {
         let (mut start, perturbation) = starts[k];
         start.t[2] += table_height + o.drop_gap - lowest(points, &start);
-        let (end, v, w) = simulate(&hull_pts, points, &start, table_height, o);
+        let (end, v, w) = simulate(points, &start, table_height, o).expect("inputs checked above");
         let settle_angle = rotation_angle(&(end.r * start.r.transpose()));
         Candidate {
             start,

@@ -1,0 +1,312 @@
+//! Rapier worlds of a table and rigid objects: building them from meshes, stepping them at the
+//! control period with substeps, and reading object poses and velocities.
+//!
+//! Frames: world z up (gravity −z), metres, seconds. Object shapes are the convex hull of the
+//! mesh, or a convex decomposition of it (parry's VHACD) for concave objects.
+
+use crate::error::{invalid, Result};
+use dexman_geom::types::check_points;
+use dexman_geom::{Rigid, P3};
+use nalgebra::{Quaternion, UnitQuaternion, Vector3};
+use rapier3d_f64::math::{Pose, Rotation, Vector};
+use rapier3d_f64::prelude::{
+    ColliderBuilder, FrictionModel, PhysicsWorld, RigidBodyBuilder, RigidBodyHandle,
+};
+
+/// Physics settings; the defaults are the paper's (30 Hz control, 4 substeps).
+#[derive(Debug, Clone, Copy)]
+pub struct WorldOptions {
+    pub dt: f64,
+    pub substeps: usize,
+    pub gravity: f64,
+    pub object_friction: f64,
+    pub table_friction: f64,
+}
+
+impl Default for WorldOptions {
+    fn default() -> Self {
+        WorldOptions {
+            dt: 1.0 / 30.0,
+            substeps: 4,
+            gravity: 9.81,
+            object_friction: 1.0,
+            table_friction: 0.25,
+        }
+    }
+}
+
+/// A box table with its top at `height`.
+#[derive(Debug, Clone, Copy)]
+pub struct TableSpec {
+    pub height: f64,
+    pub center: [f64; 2],
+    pub size: [f64; 2],
+    pub thickness: f64,
+}
+
+/// How an object's mesh becomes a collision shape.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Shape {
+    ConvexHull,
+    ConvexDecomposition,
+}
+
+/// A rigid object: mesh (object frame), pose, density (kg/m³).
+#[derive(Debug, Clone)]
+pub struct ObjectSpec {
+    pub vertices: Vec<P3>,
+    pub faces: Vec<[u32; 3]>,
+    pub pose: Rigid,
+    pub density: f64,
+    pub shape: Shape,
+}
+
+pub(crate) fn to_pose(r: &Rigid) -> Pose {
+    let q = UnitQuaternion::from_rotation_matrix(&nalgebra::Rotation3::from_matrix_unchecked(r.r));
+    Pose::from_parts(
+        Vector::new(r.t[0], r.t[1], r.t[2]),
+        Rotation::from_xyzw(q.i, q.j, q.k, q.w).normalize(),
+    )
+}
+
+pub(crate) fn from_pose(p: &Pose) -> Rigid {
+    let q = p.rotation;
+    let uq = UnitQuaternion::from_quaternion(Quaternion::new(q.w, q.x, q.y, q.z));
+    Rigid {
+        r: uq.to_rotation_matrix().into_inner(),
+        t: Vector3::new(p.translation.x, p.translation.y, p.translation.z),
+    }
+}
+
+/// Volume of the convex hull of `points` (0 when they span no volume).
+pub(crate) fn hull_volume(points: &[Vector]) -> f64 {
+    ColliderBuilder::convex_hull(points).map_or(0.0, |b| b.density(1.0).build().mass())
+}
+
+/// A world of a table and objects.
+pub struct ObjectWorld {
+    world: PhysicsWorld,
+    objects: Vec<RigidBodyHandle>,
+    substeps: usize,
+}
+
+impl ObjectWorld {
+    pub fn new(
+        table: Option<&TableSpec>,
+        objects: &[ObjectSpec],
+        o: &WorldOptions,
+    ) -> Result<Self> {
+        if !(o.dt > 0.0) || o.substeps == 0 {
+            return Err(invalid("dt/substeps", "must be positive"));
+        }
+        let mut world = PhysicsWorld {
+            gravity: Vector::new(0.0, 0.0, -o.gravity),
+            ..PhysicsWorld::default()
+        };
+        world.integration_parameters.dt = o.dt / o.substeps as f64;
+        // Recycled contact points let a many-sided hull resting on the table creep (8 cm in
+        // 10 s for a 16-sided cylinder); Coulomb friction per contact point is the accurate
+        // model grasps need.
+        world.integration_parameters.contact_recycling = false;
+        world.integration_parameters.friction_model = FrictionModel::Coulomb;
+        if let Some(t) = table {
+            if !(t.size[0] > 0.0 && t.size[1] > 0.0 && t.thickness > 0.0 && t.height.is_finite()) {
+                return Err(invalid("table", "needs a finite height and positive sizes"));
+            }
+            world.insert(
+                RigidBodyBuilder::fixed().translation(Vector::new(
+                    t.center[0],
+                    t.center[1],
+                    t.height - t.thickness / 2.0,
+                )),
+                ColliderBuilder::cuboid(t.size[0] / 2.0, t.size[1] / 2.0, t.thickness / 2.0)
+                    .friction(o.table_friction),
+            );
+        }
+        let mut handles = Vec::with_capacity(objects.len());
+        for (k, obj) in objects.iter().enumerate() {
+            let arg = format!("objects[{k}]");
+            check_points(&arg, &obj.vertices)?;
+            if !(obj.density > 0.0) {
+                return Err(invalid(
+                    &arg,
+                    format!("density must be positive, got {}", obj.density),
+                ));
+            }
+            let pts: Vec<Vector> = obj
+                .vertices
+                .iter()
+                .map(|p| Vector::new(p[0], p[1], p[2]))
+                .collect();
+            let extent = obj
+                .vertices
+                .iter()
+                .map(|p| Vector3::new(p[0], p[1], p[2]).norm())
+                .fold(0.0, f64::max);
+            if !(hull_volume(&pts) > 1e-9 * extent.powi(3)) {
+                return Err(invalid(
+                    &arg,
+                    "the mesh spans no volume (flat, a line or a point)",
+                ));
+            }
+            let builder = match obj.shape {
+                Shape::ConvexHull => {
+                    ColliderBuilder::convex_hull(&pts).expect("volume checked above")
+                }
+                Shape::ConvexDecomposition => {
+                    if obj.faces.iter().flatten().any(|&i| i as usize >= pts.len())
+                        || obj.faces.is_empty()
+                    {
+                        return Err(invalid(&arg, "faces are empty or out of range"));
+                    }
+                    ColliderBuilder::convex_decomposition(&pts, &obj.faces)
+                }
+            };
+            let (h, _) = world.insert(
+                RigidBodyBuilder::dynamic().pose(to_pose(&obj.pose)),
+                builder.density(obj.density).friction(o.object_friction),
+            );
+            handles.push(h);
+        }
+        Ok(ObjectWorld {
+            world,
+            objects: handles,
+            substeps: o.substeps,
+        })
+    }
+
+    /// Advances `control_steps` control periods (each `substeps` physics steps).
+    pub fn step(&mut self, control_steps: usize) {
+        for _ in 0..control_steps * self.substeps {
+            self.world.step();
+        }
+    }
+
+    pub fn object_poses(&self) -> Vec<Rigid> {
+        self.objects
+            .iter()
+            .map(|h| from_pose(self.world.bodies[*h].position()))
+            .collect()
+    }
+
+    /// Linear (m/s) and angular (rad/s, world frame) velocity of each object.
+    pub fn object_velocities(&self) -> Vec<(Vector3<f64>, Vector3<f64>)> {
+        self.objects
+            .iter()
+            .map(|h| {
+                let b = &self.world.bodies[*h];
+                let (v, w) = (b.linvel(), b.angvel());
+                (Vector3::new(v.x, v.y, v.z), Vector3::new(w.x, w.y, w.z))
+            })
+            .collect()
+    }
+}
+
+/// Object poses at every control step of a rollout: `steps + 1` frames (the first is the
+/// start), `O` poses each.
+pub fn rollout_objects(
+    table: Option<&TableSpec>,
+    objects: &[ObjectSpec],
+    steps: usize,
+    o: &WorldOptions,
+) -> Result<Vec<Vec<Rigid>>> {
+    let mut w = ObjectWorld::new(table, objects, o)?;
+    let mut out = Vec::with_capacity(steps + 1);
+    out.push(w.object_poses());
+    for _ in 0..steps {
+        w.step(1);
+        out.push(w.object_poses());
+    }
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn cube(h: f64, pose: Rigid) -> ObjectSpec {
+        let mut v = Vec::new();
+        for sx in [-h, h] {
+            for sy in [-h, h] {
+                for sz in [-h, h] {
+                    v.push([sx, sy, sz]);
+                }
+            }
+        }
+        ObjectSpec {
+            vertices: v,
+            faces: vec![],
+            pose,
+            density: 500.0,
+            shape: Shape::ConvexHull,
+        }
+    }
+
+    const TABLE: TableSpec = TableSpec {
+        height: 0.75,
+        center: [0.0, 0.0],
+        size: [1.0, 1.0],
+        thickness: 0.04,
+    };
+
+    #[test]
+    fn an_object_at_rest_stays_at_rest() {
+        let mut p = Rigid::identity();
+        p.t = Vector3::new(0.1, 0.0, 0.75 + 0.03);
+        let traj = rollout_objects(
+            Some(&TABLE),
+            &[cube(0.03, p)],
+            300,
+            &WorldOptions::default(),
+        )
+        .unwrap();
+        let drift = (traj[300][0].t - traj[0][0].t).norm();
+        assert!(drift < 1e-3, "drift {drift}");
+    }
+
+    #[test]
+    fn a_many_sided_hull_at_rest_does_not_creep() {
+        let mut v = Vec::new();
+        for i in 0..16 {
+            let a = i as f64 / 16.0 * std::f64::consts::TAU;
+            v.push([0.03 * a.cos(), 0.03 * a.sin(), -0.05]);
+            v.push([0.03 * a.cos(), 0.03 * a.sin(), 0.05]);
+        }
+        let mut p = Rigid::identity();
+        p.t = Vector3::new(0.1, -0.2, 0.75 + 0.05);
+        let obj = ObjectSpec {
+            vertices: v,
+            faces: vec![],
+            pose: p,
+            density: 500.0,
+            shape: Shape::ConvexHull,
+        };
+        let traj = rollout_objects(Some(&TABLE), &[obj], 300, &WorldOptions::default()).unwrap();
+        let drift = (traj[300][0].t - traj[0][0].t).norm();
+        assert!(drift < 1e-3, "drift {drift}");
+    }
+
+    #[test]
+    fn free_fall_follows_the_analytic_trajectory() {
+        let mut p = Rigid::identity();
+        p.t = Vector3::new(0.0, 0.0, 5.0);
+        let o = WorldOptions::default();
+        let mut w = ObjectWorld::new(None, &[cube(0.03, p)], &o).unwrap();
+        let h = o.dt / o.substeps as f64;
+        for k in 1..=30 {
+            w.step(1);
+            let t = k as f64 * o.dt;
+            let z = w.object_poses()[0].t[2];
+            let v = w.object_velocities()[0].0[2];
+            // A first-order integrator is within g·h·t/2 of the exact fall, and h·g in speed.
+            assert!(
+                (z - (5.0 - 0.5 * o.gravity * t * t)).abs() <= 0.5 * o.gravity * h * t + 1e-12,
+                "{k}: z {z}"
+            );
+            assert!(
+                (v + o.gravity * t).abs() <= o.gravity * h + 1e-12,
+                "{k}: v {v}"
+            );
+        }
+    }
+}
