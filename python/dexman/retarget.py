@@ -27,15 +27,13 @@ Input: human hand keypoints in the simulator frame, ``(T, 2, 21, 3)`` metres, ha
 
 from __future__ import annotations
 
-import json
 import os
-import tempfile
-from dataclasses import dataclass, fields
-from pathlib import Path
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
+from dexman import _artifacts
 from dexman import robot as robot_mod
 from dexman.errors import InvalidInputError
 from dexman.neural_ik import NeuralIK, NeuralIKConfig
@@ -90,35 +88,26 @@ class Reference:
 
     def save(self, directory: str | os.PathLike) -> None:
         """Writes ``reference.npz`` and ``reference.json`` into ``directory``, atomically."""
-        d = Path(directory)
-        d.mkdir(parents=True, exist_ok=True)
         meta = {
             "robot": self.robot,
             "fps": self.fps,
             "joint_names": self.joint_names,
             "hands": list(self.hands),
         }
-        with tempfile.NamedTemporaryFile(dir=d, suffix=".npz", delete=False) as f:
-            np.savez(f, **{k: getattr(self, k) for k in self._ARRAYS})
-        os.replace(f.name, d / "reference.npz")
-        tmp = d / "reference.json.tmp"
-        tmp.write_text(json.dumps(meta, indent=2))
-        os.replace(tmp, d / "reference.json")
+        _artifacts.save(directory, "reference", meta, {k: getattr(self, k) for k in self._ARRAYS})
 
     @classmethod
     def load(cls, directory: str | os.PathLike) -> Reference:
-        d = Path(directory)
-        try:
-            meta = json.loads((d / "reference.json").read_text())
-            with np.load(d / "reference.npz") as z:
-                arrays = {k: z[k] for k in cls._ARRAYS}
-        except (OSError, KeyError, ValueError) as exc:
-            raise InvalidInputError(f"{d}: not a saved Reference ({exc})") from exc
-        names = {f.name for f in fields(cls)}
+        meta, arrays = _artifacts.load(directory, "reference", "Reference")
+        missing = [k for k in cls._ARRAYS if k not in arrays]
+        if missing:
+            raise InvalidInputError(f"{directory}: not a saved Reference (no {missing})")
         return cls(
-            **{k: v for k, v in meta.items() if k in names and k != "hands"},
+            robot=meta["robot"],
+            fps=meta["fps"],
+            joint_names=meta["joint_names"],
             hands=tuple(meta["hands"]),
-            **arrays,
+            **{k: arrays[k] for k in cls._ARRAYS},
         )
 
 

@@ -7,10 +7,8 @@ substeps; friction 1.0 for objects and 0.25 for the table, as in the paper's set
 
 from __future__ import annotations
 
-import json
 import math
 import os
-import tempfile
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -18,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from dexman import _core
+from dexman import _artifacts, _core
 from dexman.errors import InvalidInputError
 from dexman.geom import _faces, _float, _floats, _nonneg_int, _positive_int
 
@@ -209,9 +207,7 @@ class Scene:
         return _core.rollout_objects(table, objs, _nonneg_int(steps, "steps", 10**7))
 
     def save(self, directory: str | os.PathLike) -> None:
-        """Writes ``scene.json`` and ``scene.npz`` into ``directory``, atomically."""
-        d = Path(directory)
-        d.mkdir(parents=True, exist_ok=True)
+        """Writes ``scene.npz`` and ``scene.json`` into ``directory``, atomically."""
         meta = {
             "table": {k: getattr(self.table, k) for k in ("height", "center", "size", "thickness")},
             "robot": self.robot,
@@ -222,30 +218,22 @@ class Scene:
             arrays[f"{o.name}.vertices"] = o.vertices
             arrays[f"{o.name}.faces"] = o.faces
             arrays[f"{o.name}.pose"] = o.pose
-        with tempfile.NamedTemporaryFile(dir=d, suffix=".npz", delete=False) as f:
-            np.savez(f, **arrays)
-        os.replace(f.name, d / "scene.npz")
-        tmp = d / "scene.json.tmp"
-        tmp.write_text(json.dumps(meta, indent=2))
-        os.replace(tmp, d / "scene.json")
+        _artifacts.save(directory, "scene", meta, arrays)
 
     @classmethod
     def load(cls, directory: str | os.PathLike) -> Scene:
-        d = Path(directory)
+        meta, z = _artifacts.load(directory, "scene", "Scene")
         try:
-            meta = json.loads((d / "scene.json").read_text())
-            with np.load(d / "scene.npz") as z:
-                objects = []
-                for o in meta["objects"]:
-                    n = o["name"]
-                    arrays = z[f"{n}.vertices"], z[f"{n}.faces"], z[f"{n}.pose"]
-                    objects.append(SceneObject(n, *arrays, o["density"]))
-                base = z["robot_base"]
-        except (OSError, KeyError, ValueError) as exc:
-            raise InvalidInputError(f"{d}: not a saved Scene ({exc})") from exc
-        t = meta["table"]
-        table = Table(t["height"], tuple(t["center"]), tuple(t["size"]), t["thickness"])
-        return cls(table, objects, meta["robot"], base)
+            objects = []
+            for o in meta["objects"]:
+                n = o["name"]
+                arrays = z[f"{n}.vertices"], z[f"{n}.faces"], z[f"{n}.pose"]
+                objects.append(SceneObject(n, *arrays, o["density"]))
+            t = meta["table"]
+            table = Table(t["height"], tuple(t["center"]), tuple(t["size"]), t["thickness"])
+            return cls(table, objects, meta["robot"], z["robot_base"])
+        except KeyError as exc:
+            raise InvalidInputError(f"{directory}: not a saved Scene (no {exc})") from exc
 
     def to_mjcf(self, path: str | os.PathLike) -> Path:
         """Writes the scene as one MJCF file MuJoCo loads: the robot description inlined
