@@ -319,6 +319,28 @@ pub fn kabsch_ransac(p: &[P3], q: &[P3], options: &RansacOptions) -> Result<(Rig
     Ok((t, mask))
 }
 
+/// Applies `solve` to each of the `B` frames of `N` points in `p`, `q` (frame-major) and
+/// `weights` (`B·N` or `None`), in parallel; errors name the frame.
+fn per_frame<T: Send>(
+    p: &[P3],
+    q: &[P3],
+    n: usize,
+    weights: Option<&[f64]>,
+    solve: impl Fn(&[P3], &[P3], Option<&[f64]>) -> Result<T> + Sync + Send,
+) -> Result<Vec<Result<T>>> {
+    if n == 0 || !p.len().is_multiple_of(n) || p.len() != q.len() {
+        return Err(invalid("P/Q", "must both have shape (B, N, 3) with N ≥ 1"));
+    }
+    if weights.is_some_and(|w| w.len() != p.len()) {
+        return Err(invalid("weights", "must have shape (B, N)"));
+    }
+    Ok(parallel::map_range(p.len() / n, 64, |f| {
+        let range = f * n..(f + 1) * n;
+        let w = weights.map(|w| &w[range.clone()]);
+        solve(&p[range.clone()], &q[range], w).map_err(|e| frame_error(e, f))
+    }))
+}
+
 /// Kabsch over a batch: `p`, `q` hold `B` frames of `N` points each, frame-major; `weights`
 /// holds `B·N` values or is `None`. One result per frame, so a degenerate frame does not spoil
 /// the others; errors name the frame.
@@ -328,20 +350,7 @@ pub fn kabsch_batch(
     n: usize,
     weights: Option<&[f64]>,
 ) -> Result<Vec<Result<Rigid>>> {
-    if n == 0 || !p.len().is_multiple_of(n) || p.len() != q.len() {
-        return Err(invalid("P/Q", "must both have shape (B, N, 3) with N ≥ 1"));
-    }
-    if let Some(w) = weights {
-        if w.len() != p.len() {
-            return Err(invalid("weights", "must have shape (B, N)"));
-        }
-    }
-    let b = p.len() / n;
-    Ok(parallel::map_range(b, 64, |f| {
-        let range = f * n..(f + 1) * n;
-        let w = weights.map(|w| &w[range.clone()]);
-        kabsch(&p[range.clone()], &q[range], w).map_err(|e| frame_error(e, f))
-    }))
+    per_frame(p, q, n, weights, kabsch)
 }
 
 /// Umeyama over a batch, laid out as in `kabsch_batch`.
@@ -351,20 +360,7 @@ pub fn umeyama_batch(
     n: usize,
     weights: Option<&[f64]>,
 ) -> Result<Vec<Result<Similarity>>> {
-    if n == 0 || !p.len().is_multiple_of(n) || p.len() != q.len() {
-        return Err(invalid("P/Q", "must both have shape (B, N, 3) with N ≥ 1"));
-    }
-    if let Some(w) = weights {
-        if w.len() != p.len() {
-            return Err(invalid("weights", "must have shape (B, N)"));
-        }
-    }
-    let b = p.len() / n;
-    Ok(parallel::map_range(b, 64, |f| {
-        let range = f * n..(f + 1) * n;
-        let w = weights.map(|w| &w[range.clone()]);
-        umeyama(&p[range.clone()], &q[range], w).map_err(|e| frame_error(e, f))
-    }))
+    per_frame(p, q, n, weights, umeyama)
 }
 
 fn frame_error(e: crate::GeomError, frame: usize) -> crate::GeomError {

@@ -314,8 +314,8 @@ pub fn solve_batch(
     }))
 }
 
-/// Solves along a trajectory `targets (T·K)`, each frame warm-started from the previous
-/// frame's solution (`q0 (dof,)` starts the first).
+/// Solves along a trajectory `targets (T·K)`, each frame warm-started from the last frame
+/// that converged (`q0 (dof,)` starts the first).
 pub fn solve_trajectory(
     model: &Model,
     task: &IkTask,
