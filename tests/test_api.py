@@ -240,7 +240,10 @@ def test_stub_matches_the_compiled_module():
         assert list(inspect.signature(getattr(_core, name)).parameters) == params, name
     for cname, members in classes.items():
         cls = getattr(_core, cname)
+        init = members.pop("__init__", None)
         assert {m for m in dir(cls) if not m.startswith("_")} == set(members), cname
+        if init is not None:
+            assert list(inspect.signature(cls).parameters) == init, f"{cname}()"
         for m, params in members.items():
             attr = getattr(cls, m)
             if callable(attr):

@@ -129,3 +129,33 @@ class RobotModel:
         restarts: int,
         seed: int,
     ) -> tuple[F64, F64, F64, B]: ...
+
+class VecEnvCore:
+    """N worlds of robot, table and objects; wrapped by dexman.sim.VecEnv."""
+
+    def __init__(
+        self,
+        robot: RobotModel | None,
+        base: F64,
+        q0: F64,
+        sites: list[int],
+        contact_sites: list[int],
+        gravity_compensation: bool,
+        table: list[float] | None,
+        objects: list[tuple[F64, I64, F64, float, bool]],
+        num_envs: int,
+        seed: int,
+        object_pos_noise: float,
+        object_yaw_noise: float,
+        dt: float,
+        substeps: int,
+        solver_iterations: int,
+        pgs_iterations: int,
+    ) -> None: ...
+    @property
+    def sizes(self) -> tuple[int, int, int, int, int]: ...
+    def reset(
+        self, env_ids: list[int], q: F64 | None = None, object_poses: F64 | None = None
+    ) -> None: ...
+    def step(self, joint_targets: F64) -> None: ...
+    def observe(self) -> tuple[F64, F64, F64, F64, F64, F64]: ...

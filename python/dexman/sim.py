@@ -12,7 +12,7 @@ import os
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -24,8 +24,11 @@ __all__ = [
     "PlacementCandidate",
     "Scene",
     "SceneObject",
+    "SimConfig",
+    "SimState",
     "StablePose",
     "Table",
+    "VecEnv",
     "sample_stable_pose",
 ]
 
@@ -288,3 +291,186 @@ def _quat(R: np.ndarray) -> np.ndarray:
     y = math.copysign(math.sqrt(max(0.0, 1 - R[0, 0] + R[1, 1] - R[2, 2])) / 2, R[0, 2] - R[2, 0])
     z = math.copysign(math.sqrt(max(0.0, 1 - R[0, 0] - R[1, 1] + R[2, 2])) / 2, R[1, 0] - R[0, 1])
     return np.array([w, x, y, z])
+
+
+# --------------------------------------------------------------------------- batched rollouts
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """Physics settings of a :class:`VecEnv` (defaults: the paper's, App. A.5).
+
+    A control period ``dt`` is ``substeps`` physics steps (as MuJoCo's 4 steps of 1/120 s),
+    each solved in ``solver_iterations`` rapier sub-steps of ``pgs_iterations`` constraint
+    sweeps. Four sweeps are what a fingertip grasp needs for its friction to hold (with one,
+    a lifted box slides out of the hand).
+    """
+
+    dt: float = 1.0 / 30.0
+    substeps: int = 4
+    solver_iterations: int = 1
+    pgs_iterations: int = 4
+    gravity_compensation: bool = True
+    """Cancel gravity on the robot's links, so the PD servos hold a pose without sagging."""
+    object_pos_noise: float = 0.0
+    """Standard deviation (m) of a horizontal offset drawn for each object at each reset."""
+    object_yaw_noise: float = 0.0
+    """Largest rotation (rad) about the vertical drawn for each object at each reset."""
+    decompose: bool = False
+    """Objects as convex decompositions of their meshes (else convex hulls)."""
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.dt) and self.dt > 0):
+            raise InvalidInputError(f"dt: must be positive, got {self.dt}")
+        for name in ("substeps", "solver_iterations", "pgs_iterations"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or isinstance(v, bool) or not 1 <= v <= 1000:
+                raise InvalidInputError(f"{name}: an integer in [1, 1000], got {v!r}")
+        for name in ("object_pos_noise", "object_yaw_noise"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise InvalidInputError(f"{name}: must be finite and >= 0, got {v}")
+
+
+class SimState(NamedTuple):
+    """What :class:`VecEnv` reports after a reset or a step; world frame, float64.
+
+    ``N`` worlds, ``H`` hands (the robot's, in ``dexman.robot.HANDS`` order), ``K = 9``
+    keypoints per hand (``dexman.robot.KEYPOINTS``), ``O`` objects (scene order).
+    """
+
+    q: np.ndarray
+    """``(N, dof)`` joint values, radians (metres for slides)."""
+    qd: np.ndarray
+    """``(N, dof)`` joint velocities."""
+    wrist_poses: np.ndarray
+    """``(N, H, 4, 4)`` wrist frames."""
+    keypoints: np.ndarray
+    """``(N, H, K, 3)`` keypoint positions, metres."""
+    keypoint_normals: np.ndarray
+    """``(N, H, K, 3)`` unit outward normals (palm side)."""
+    object_poses: np.ndarray
+    """``(N, O, 4, 4)`` object-to-world poses."""
+    object_velocities: np.ndarray
+    """``(N, O, 6)`` linear (m/s) then angular (rad/s) velocity."""
+    contact_forces: np.ndarray
+    """``(N, H, K, O)`` mean normal force (N) over the last control period that each object
+    exerts on each keypoint (a contact point counts for the nearest keypoint on its link)."""
+    contacts: np.ndarray
+    """``(N, H, K, O)`` bool: ``contact_forces > 0``."""
+
+
+class VecEnv:
+    """``num_envs`` independent simulated copies of a scene with its robot.
+
+    The worlds are stepped together in one compiled call, without the GIL, in parallel over
+    worlds. The contract:
+
+    * ``step(joint_targets (N, dof))`` sets every actuated joint's PD target (clamped to its
+      range; joints no actuator drives ignore theirs) and advances one control period ``dt``.
+      It returns a :class:`SimState`.
+    * ``reset(env_ids=None, q=None, object_poses=None)`` puts the listed worlds (all when
+      ``None``) back to the scene's start — robot at ``q (M, dof)`` (default: the ``q0``
+      given here) with zero velocity and targets ``q``, objects at ``object_poses (M, O, 4, 4)``
+      (default: the scene's), then perturbed by ``config.object_*_noise``. It returns the
+      state of all worlds.
+    * Results depend only on ``seed`` and the calls made, never on the thread count: world
+      ``i``'s perturbation at its ``k``-th reset is drawn from ``(seed, i, k)``.
+
+    Args:
+        scene: the :class:`Scene` (its ``robot`` names the description, ``robot_base`` places
+            it).
+        robot: a loaded ``dexman.robot.Robot``; default ``dexman.robot.load(scene.robot)``.
+        num_envs: number of worlds.
+        seed: seed of the reset perturbations.
+        q0: ``(dof,)`` the robot's initial joint values; zeros by default.
+        config: physics settings.
+    """
+
+    def __init__(
+        self,
+        scene: Scene,
+        robot: Any = None,
+        num_envs: int = 1,
+        seed: int = 0,
+        *,
+        q0: Any = None,
+        config: SimConfig | None = None,
+    ) -> None:
+        from dexman import robot as robot_mod
+
+        if not isinstance(scene, Scene):
+            raise InvalidInputError(f"scene: expected a dexman.sim.Scene, got {type(scene)}")
+        self.scene = scene
+        self.robot = robot_mod.load(scene.robot) if robot is None else robot
+        self.config = config or SimConfig()
+        self.num_envs = _positive_int(num_envs, "num_envs", 1_000_000)
+        r = self.robot
+        self.dof = r.dof
+        q0 = np.zeros(r.dof) if q0 is None else _floats(q0, "q0", (r.dof,))
+        self.q0 = q0
+        hands = r._need_hands()
+        self.hands = tuple(h.side for h in hands)
+        sites = [s for h in hands for s in (h.wrist_site, *h.keypoint_sites)]
+        contact_sites = [s for h in hands for s in h.keypoint_sites]
+        t = scene.table
+        c = self.config
+        objs = [(o.vertices, o.faces, o.pose, float(o.density), c.decompose)
+                for o in scene.objects]  # fmt: skip
+        self._core = _core.VecEnvCore(
+            r._core, scene.robot_base, q0, sites, contact_sites, c.gravity_compensation,
+            [t.height, *t.center, *t.size, t.thickness], objs, self.num_envs,
+            _nonneg_int(seed, "seed", 2**64 - 1), c.object_pos_noise, c.object_yaw_noise,
+            c.dt, c.substeps, c.solver_iterations, c.pgs_iterations,
+        )  # fmt: skip
+        self.num_objects = len(scene.objects)
+
+    def __repr__(self) -> str:
+        return (f"VecEnv(num_envs={self.num_envs}, robot={self.robot.name!r}, "
+                f"objects={[o.name for o in self.scene.objects]})")  # fmt: skip
+
+    def _ids(self, env_ids: Any) -> list[int]:
+        if env_ids is None:
+            return list(range(self.num_envs))
+        ids = np.asarray(env_ids)
+        if ids.dtype == bool:
+            if ids.shape != (self.num_envs,):
+                raise InvalidInputError(f"env_ids: a mask needs shape ({self.num_envs},)")
+            ids = np.flatnonzero(ids)
+        if ids.ndim != 1 or (ids.size and ids.dtype.kind not in "iu"):
+            raise InvalidInputError(f"env_ids: a 1-D list of integers, got {env_ids!r}")
+        out = [int(i) for i in ids]
+        if any(not 0 <= i < self.num_envs for i in out) or len(set(out)) != len(out):
+            raise InvalidInputError(
+                f"env_ids: distinct indices in [0, {self.num_envs}) needed, got {out}"
+            )
+        return out
+
+    def reset(self, env_ids: Any = None, q: Any = None, object_poses: Any = None) -> SimState:
+        """Resets worlds (see the class docstring); returns the state of all worlds."""
+        ids = self._ids(env_ids)
+        if q is None:
+            q = np.broadcast_to(self.q0, (len(ids), self.dof))
+        qq = _floats(q, "q", (len(ids), self.dof))
+        poses = None
+        if object_poses is not None:
+            poses = _floats(object_poses, "object_poses", (len(ids), self.num_objects, 4, 4))
+        self._core.reset(ids, qq, poses)
+        return self.observe()
+
+    def step(self, joint_targets: Any) -> SimState:
+        """Sets the PD targets ``(N, dof)`` and advances one control period."""
+        self._core.step(_floats(joint_targets, "joint_targets", (self.num_envs, self.dof)))
+        return self.observe()
+
+    def observe(self) -> SimState:
+        """The current state of every world."""
+        q, qd, sites, objects, vels, forces = self._core.observe()
+        n, h, k = self.num_envs, len(self.hands), 9
+        sites = sites.reshape(n, h, 1 + k, 4, 4)
+        kp = sites[:, :, 1:]
+        forces = forces.reshape(n, h, k, self.num_objects)
+        return SimState(
+            q, qd, sites[:, :, 0], kp[..., :3, 3], kp[..., :3, 2], objects, vels, forces,
+            forces > 0,
+        )  # fmt: skip

@@ -678,6 +678,7 @@ fn get_num_threads() -> usize {
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     m.add_class::<robot::RobotModel>()?;
+    m.add_class::<sim::VecEnvCore>()?;
     macro_rules! add_functions {
         ($($f:ident),* $(,)?) => { $(m.add_function(wrap_pyfunction!($f, m)?)?;)* };
     }

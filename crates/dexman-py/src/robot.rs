@@ -26,6 +26,12 @@ fn q_slice<'a>(q: &'a PyReadonlyArray2<'_, f64>, dof: usize) -> PyResult<&'a [f6
     slice(q, "q")
 }
 
+impl RobotModel {
+    pub(crate) fn model(&self) -> &Model {
+        &self.model
+    }
+}
+
 #[pymethods]
 impl RobotModel {
     #[staticmethod]

@@ -2,10 +2,17 @@
 
 use crate::conv::*;
 use crate::error::IntoPy;
+use crate::robot::RobotModel;
 use dexman_geom::Rigid;
 use dexman_sim::placement::{sample_stable_pose as place, PlacementOptions};
+use dexman_sim::scene::{RobotSpec, SceneWorld};
+use dexman_sim::vecenv::{ResetNoise, VecEnv};
 use dexman_sim::world::{rollout_objects as rollout, ObjectSpec, Shape, TableSpec, WorldOptions};
-use numpy::{IntoPyArray, PyArray1, PyArray2, PyArray3, PyReadonlyArray2};
+use numpy::ndarray::{Array2, Array3, Array4};
+use numpy::{
+    IntoPyArray, PyArray1, PyArray2, PyArray3, PyArray4, PyReadonlyArray1, PyReadonlyArray2,
+    PyReadonlyArray4,
+};
 use pyo3::prelude::*;
 
 type Out<'py> = (
@@ -74,28 +81,25 @@ pub fn sample_stable_pose<'py>(
     ))
 }
 
-/// Object poses `(steps + 1, O, 4, 4)` of a world of a table (`[height, cx, cy, sx, sy,
-/// thickness]` or None) and objects `(vertices, faces, T (4,4), density, decompose)`.
-#[allow(clippy::type_complexity)]
-#[pyfunction]
-pub fn rollout_objects<'py>(
-    py: Python<'py>,
-    table: Option<[f64; 6]>,
-    objects: Vec<(
-        PyReadonlyArray2<'py, f64>,
-        PyReadonlyArray2<'py, i64>,
-        PyReadonlyArray2<'py, f64>,
-        f64,
-        bool,
-    )>,
-    steps: usize,
-) -> PyResult<Bound<'py, numpy::PyArray4<f64>>> {
-    let table = table.map(|t| TableSpec {
+/// `(vertices (V,3), faces (F,3), T (4,4), density, decompose)` per object.
+pub type ObjectArgs<'py> = Vec<(
+    PyReadonlyArray2<'py, f64>,
+    PyReadonlyArray2<'py, i64>,
+    PyReadonlyArray2<'py, f64>,
+    f64,
+    bool,
+)>;
+
+fn table_spec(t: [f64; 6]) -> TableSpec {
+    TableSpec {
         height: t[0],
         center: [t[1], t[2]],
         size: [t[3], t[4]],
         thickness: t[5],
-    });
+    }
+}
+
+fn object_specs(objects: &ObjectArgs) -> PyResult<Vec<ObjectSpec>> {
     let mut specs = Vec::with_capacity(objects.len());
     for (k, (v, f, t, density, decompose)) in objects.iter().enumerate() {
         let arg = format!("objects[{k}]");
@@ -118,6 +122,21 @@ pub fn rollout_objects<'py>(
             shape,
         });
     }
+    Ok(specs)
+}
+
+/// Object poses `(steps + 1, O, 4, 4)` of a world of a table (`[height, cx, cy, sx, sy,
+/// thickness]` or None) and objects `(vertices, faces, T (4,4), density, decompose)`.
+#[allow(clippy::type_complexity)]
+#[pyfunction]
+pub fn rollout_objects<'py>(
+    py: Python<'py>,
+    table: Option<[f64; 6]>,
+    objects: ObjectArgs<'py>,
+    steps: usize,
+) -> PyResult<Bound<'py, numpy::PyArray4<f64>>> {
+    let table = table.map(table_spec);
+    let specs = object_specs(&objects)?;
     let traj = py
         .detach(|| rollout(table.as_ref(), &specs, steps, &WorldOptions::default()))
         .py_err()?;
@@ -131,4 +150,160 @@ pub fn rollout_objects<'py>(
             .unwrap()
             .into_pyarray(py),
     )
+}
+
+/// N worlds of the robot, table and objects (see `dexman.sim.VecEnv`).
+#[pyclass(module = "dexman._core")]
+pub struct VecEnvCore {
+    env: VecEnv,
+}
+
+fn poses_from(a: &[f64], arg: &str) -> PyResult<Vec<Rigid>> {
+    a.chunks(16)
+        .map(|m| Rigid::from_row_major(arg, m.try_into().expect("16 values")).py_err())
+        .collect()
+}
+
+#[pymethods]
+impl VecEnvCore {
+    #[new]
+    #[pyo3(signature = (robot, base, q0, sites, contact_sites, gravity_compensation, table,
+        objects, num_envs, seed, object_pos_noise, object_yaw_noise, dt, substeps,
+        solver_iterations, pgs_iterations))]
+    #[allow(clippy::too_many_arguments)]
+    fn new<'py>(
+        py: Python<'py>,
+        robot: Option<PyRef<'py, RobotModel>>,
+        base: PyReadonlyArray2<'py, f64>,
+        q0: PyReadonlyArray1<'py, f64>,
+        sites: Vec<usize>,
+        contact_sites: Vec<usize>,
+        gravity_compensation: bool,
+        table: Option<[f64; 6]>,
+        objects: ObjectArgs<'py>,
+        num_envs: usize,
+        seed: u64,
+        object_pos_noise: f64,
+        object_yaw_noise: f64,
+        dt: f64,
+        substeps: usize,
+        solver_iterations: usize,
+        pgs_iterations: usize,
+    ) -> PyResult<Self> {
+        let base = Rigid::from_row_major("base", &matrix4(&base, "base")?).py_err()?;
+        let q0 = slice(&q0, "q0")?.to_vec();
+        let table = table.map(table_spec);
+        let specs = object_specs(&objects)?;
+        let o = WorldOptions {
+            dt,
+            substeps,
+            solver_iterations,
+            pgs_iterations,
+            ..WorldOptions::default()
+        };
+        let noise = ResetNoise {
+            object_pos: object_pos_noise,
+            object_yaw: object_yaw_noise,
+        };
+        let model = robot.map(|r| r.model().clone());
+        let env = py
+            .detach(|| {
+                let spec = model.as_ref().map(|m| RobotSpec {
+                    model: m,
+                    base,
+                    q0,
+                    sites,
+                    gravity_compensation,
+                    contact_sites,
+                });
+                let w = SceneWorld::new(spec.as_ref(), table.as_ref(), &specs, &o)?;
+                VecEnv::new(w, num_envs, seed, noise)
+            })
+            .py_err()?;
+        Ok(VecEnvCore { env })
+    }
+
+    /// `(num_envs, dof, sites, contact_sites, objects)`.
+    #[getter]
+    fn sizes(&self) -> (usize, usize, usize, usize, usize) {
+        let t = self.env.template();
+        (
+            self.env.num_envs(),
+            t.dof(),
+            t.num_sites(),
+            t.num_contact_sites(),
+            t.num_objects(),
+        )
+    }
+
+    #[pyo3(signature = (env_ids, q=None, object_poses=None))]
+    fn reset<'py>(
+        &mut self,
+        py: Python<'py>,
+        env_ids: Vec<usize>,
+        q: Option<PyReadonlyArray2<'py, f64>>,
+        object_poses: Option<PyReadonlyArray4<'py, f64>>,
+    ) -> PyResult<()> {
+        let q = match &q {
+            Some(a) => Some(slice(a, "q")?),
+            None => None,
+        };
+        let objects = match &object_poses {
+            Some(a) => Some(poses_from(slice(a, "object_poses")?, "object_poses")?),
+            None => None,
+        };
+        let env = &mut self.env;
+        py.detach(|| env.reset(&env_ids, q, objects.as_deref()))
+            .py_err()
+    }
+
+    fn step<'py>(
+        &mut self,
+        py: Python<'py>,
+        joint_targets: PyReadonlyArray2<'py, f64>,
+    ) -> PyResult<()> {
+        let t = slice(&joint_targets, "joint_targets")?;
+        let env = &mut self.env;
+        py.detach(|| env.step(t)).py_err()
+    }
+
+    /// `(q (N,dof), qd (N,dof), sites (N,S,4,4), objects (N,O,4,4), object velocities
+    /// (N,O,6), contact forces (N,C,O))`.
+    #[allow(clippy::type_complexity)]
+    fn observe<'py>(
+        &self,
+        py: Python<'py>,
+    ) -> (
+        Bound<'py, PyArray2<f64>>,
+        Bound<'py, PyArray2<f64>>,
+        Bound<'py, PyArray4<f64>>,
+        Bound<'py, PyArray4<f64>>,
+        Bound<'py, PyArray3<f64>>,
+        Bound<'py, PyArray3<f64>>,
+    ) {
+        let (n, d, s, c, o) = self.sizes();
+        let env = &self.env;
+        let ob = py.detach(|| env.observe());
+        let flat = |p: &[Rigid]| -> Vec<f64> { p.iter().flat_map(|r| r.to_row_major()).collect() };
+        (
+            Array2::from_shape_vec((n, d), ob.q)
+                .unwrap()
+                .into_pyarray(py),
+            Array2::from_shape_vec((n, d), ob.qd)
+                .unwrap()
+                .into_pyarray(py),
+            Array4::from_shape_vec((n, s, 4, 4), flat(&ob.sites))
+                .unwrap()
+                .into_pyarray(py),
+            Array4::from_shape_vec((n, o, 4, 4), flat(&ob.objects))
+                .unwrap()
+                .into_pyarray(py),
+            Array3::from_shape_vec((n, o, 6), ob.object_velocities)
+                .unwrap()
+                .into_pyarray(py),
+            Array3::from_shape_vec((n, c, o), ob.contact_forces)
+                .unwrap()
+                .into_pyarray(py),
+        )
+    }
 }

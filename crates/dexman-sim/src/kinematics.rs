@@ -25,6 +25,71 @@ pub struct Body {
     pub rot: UnitQuaternion<f64>,
     /// Joints of this body, applied in order.
     pub joints: Vec<usize>,
+    /// Mass properties, when the description gives them; otherwise the simulator derives
+    /// them from the geoms at their density.
+    pub inertial: Option<Inertial>,
+    /// Collision and visual geometry (body frame).
+    pub geoms: Vec<Geom>,
+}
+
+/// Mass (kg), centre of mass and principal inertia (kg·m²) about it, in the body frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Inertial {
+    pub mass: f64,
+    pub pos: Vector3<f64>,
+    /// Rotation from the principal axes to the body frame.
+    pub rot: UnitQuaternion<f64>,
+    pub diag: Vector3<f64>,
+}
+
+/// A geom's shape, MuJoCo sizes: capsules and cylinders lie along their local z.
+#[derive(Debug, Clone, PartialEq)]
+pub enum GeomShape {
+    Sphere {
+        radius: f64,
+    },
+    Capsule {
+        radius: f64,
+        half_length: f64,
+    },
+    Cylinder {
+        radius: f64,
+        half_length: f64,
+    },
+    Box {
+        half: Vector3<f64>,
+    },
+    /// A type the simulator does not build (mesh, plane, ellipsoid, ...): its MJCF name.
+    Unsupported(String),
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct Geom {
+    pub shape: GeomShape,
+    pub pos: Vector3<f64>,
+    pub rot: UnitQuaternion<f64>,
+    /// Sliding friction coefficient.
+    pub friction: f64,
+    /// MuJoCo's `contype`/`conaffinity`: a geom with both zero never collides.
+    pub contype: u32,
+    pub conaffinity: u32,
+    /// kg/m³, used when the body has no inertial.
+    pub density: f64,
+}
+
+/// How an actuator drives the joints: one joint, or a fixed tendon `Σ coef·q`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Actuator {
+    pub name: String,
+    /// `(joint, coefficient)`; a joint actuator has one entry with coefficient 1.
+    pub transmission: Vec<(usize, f64)>,
+    /// Position gain (N·m/rad or N/m) and velocity gain of the PD servo.
+    pub kp: f64,
+    pub kv: f64,
+    /// MuJoCo's `dampratio`: when given, the simulator sets `kv` from the joint inertia.
+    pub dampratio: Option<f64>,
+    /// Force limit, when the description gives one.
+    pub forcerange: Option<(f64, f64)>,
 }
 
 #[derive(Debug, Clone)]
@@ -38,6 +103,10 @@ pub struct Joint {
     pub anchor: Vector3<f64>,
     /// `(lower, upper)` in radians (hinge) or metres (slide); `None` when unlimited.
     pub range: Option<(f64, f64)>,
+    /// Viscous damping (N·m·s/rad), reflected rotor inertia (kg·m²) and dry friction (N·m).
+    pub damping: f64,
+    pub armature: f64,
+    pub frictionloss: f64,
 }
 
 #[derive(Debug, Clone)]
@@ -54,6 +123,10 @@ pub struct Model {
     pub bodies: Vec<Body>,
     pub joints: Vec<Joint>,
     pub sites: Vec<Site>,
+    /// Position servos (`<actuator><position>`), in description order.
+    pub actuators: Vec<Actuator>,
+    /// Body pairs whose contacts the description excludes.
+    pub excludes: Vec<(usize, usize)>,
     /// For each body, the joints that move it (its own and its ancestors'), ascending.
     pub(crate) moved_by: Vec<Vec<usize>>,
 }

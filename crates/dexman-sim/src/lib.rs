@@ -13,6 +13,8 @@ pub mod ik;
 pub mod kinematics;
 pub mod mjcf;
 pub mod placement;
+pub mod scene;
+pub mod vecenv;
 pub mod world;
 
 pub use error::{Result, SimError};

@@ -134,6 +134,7 @@ fn simulate(
         gravity: o.gravity,
         object_friction: o.object_friction,
         table_friction: o.table_friction,
+        ..WorldOptions::default()
     };
     let mut w = ObjectWorld::new(Some(&table), &[object], &wo)?;
     w.step(o.steps);

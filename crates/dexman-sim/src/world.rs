@@ -10,7 +10,8 @@ use dexman_geom::{Rigid, P3};
 use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 use rapier3d_f64::math::{Pose, Rotation, Vector};
 use rapier3d_f64::prelude::{
-    ColliderBuilder, FrictionModel, PhysicsWorld, RigidBodyBuilder, RigidBodyHandle,
+    ColliderBuilder, ColliderHandle, FrictionModel, InteractionGroups, PhysicsWorld,
+    RigidBodyBuilder, RigidBodyHandle,
 };
 
 /// Physics settings; the defaults are the paper's (30 Hz control, 4 substeps).
@@ -21,6 +22,11 @@ pub struct WorldOptions {
     pub gravity: f64,
     pub object_friction: f64,
     pub table_friction: f64,
+    /// Rapier's solver substeps within each physics step (`num_solver_iterations`).
+    pub solver_iterations: usize,
+    /// Constraint-solver sweeps within each of those (`num_internal_pgs_iterations`); grasps
+    /// need several for friction to hold.
+    pub pgs_iterations: usize,
 }
 
 impl Default for WorldOptions {
@@ -31,6 +37,8 @@ impl Default for WorldOptions {
             gravity: 9.81,
             object_friction: 1.0,
             table_friction: 0.25,
+            solver_iterations: 4,
+            pgs_iterations: 1,
         }
     }
 }
@@ -83,6 +91,101 @@ pub(crate) fn hull_volume(points: &[Vector]) -> f64 {
     ColliderBuilder::convex_hull(points).map_or(0.0, |b| b.density(1.0).build().mass())
 }
 
+/// An empty world with the options' gravity, substep length and contact settings.
+pub(crate) fn new_world(o: &WorldOptions) -> Result<PhysicsWorld> {
+    if !(o.dt > 0.0) || o.substeps == 0 || o.solver_iterations == 0 || o.pgs_iterations == 0 {
+        return Err(invalid("dt/substeps/solver_iterations", "must be positive"));
+    }
+    let mut world = PhysicsWorld {
+        gravity: Vector::new(0.0, 0.0, -o.gravity),
+        ..PhysicsWorld::default()
+    };
+    world.integration_parameters.dt = o.dt / o.substeps as f64;
+    world.integration_parameters.num_solver_iterations = o.solver_iterations;
+    world.integration_parameters.num_internal_pgs_iterations = o.pgs_iterations;
+    // Recycled contact points let a many-sided hull resting on the table creep (8 cm in
+    // 10 s for a 16-sided cylinder); Coulomb friction per contact point is the accurate
+    // model grasps need.
+    world.integration_parameters.contact_recycling = false;
+    world.integration_parameters.friction_model = FrictionModel::Coulomb;
+    Ok(world)
+}
+
+/// Inserts the table as a fixed box; returns its collider.
+pub(crate) fn insert_table(
+    world: &mut PhysicsWorld,
+    t: &TableSpec,
+    o: &WorldOptions,
+    groups: InteractionGroups,
+) -> Result<ColliderHandle> {
+    if !(t.size[0] > 0.0 && t.size[1] > 0.0 && t.thickness > 0.0 && t.height.is_finite()) {
+        return Err(invalid("table", "needs a finite height and positive sizes"));
+    }
+    let (_, c) = world.insert(
+        RigidBodyBuilder::fixed().translation(Vector::new(
+            t.center[0],
+            t.center[1],
+            t.height - t.thickness / 2.0,
+        )),
+        ColliderBuilder::cuboid(t.size[0] / 2.0, t.size[1] / 2.0, t.thickness / 2.0)
+            .friction(o.table_friction)
+            .collision_groups(groups),
+    );
+    Ok(c)
+}
+
+/// Inserts object `k` as a dynamic body; returns its body.
+pub(crate) fn insert_object(
+    world: &mut PhysicsWorld,
+    k: usize,
+    obj: &ObjectSpec,
+    o: &WorldOptions,
+    groups: InteractionGroups,
+) -> Result<RigidBodyHandle> {
+    let arg = format!("objects[{k}]");
+    check_points(&arg, &obj.vertices)?;
+    if !(obj.density > 0.0) {
+        return Err(invalid(
+            &arg,
+            format!("density must be positive, got {}", obj.density),
+        ));
+    }
+    let pts: Vec<Vector> = obj
+        .vertices
+        .iter()
+        .map(|p| Vector::new(p[0], p[1], p[2]))
+        .collect();
+    let extent = obj
+        .vertices
+        .iter()
+        .map(|p| Vector3::new(p[0], p[1], p[2]).norm())
+        .fold(0.0, f64::max);
+    if !(hull_volume(&pts) > 1e-9 * extent.powi(3)) {
+        return Err(invalid(
+            &arg,
+            "the mesh spans no volume (flat, a line or a point)",
+        ));
+    }
+    let builder = match obj.shape {
+        Shape::ConvexHull => ColliderBuilder::convex_hull(&pts).expect("volume checked above"),
+        Shape::ConvexDecomposition => {
+            if obj.faces.iter().flatten().any(|&i| i as usize >= pts.len()) || obj.faces.is_empty()
+            {
+                return Err(invalid(&arg, "faces are empty or out of range"));
+            }
+            ColliderBuilder::convex_decomposition(&pts, &obj.faces)
+        }
+    };
+    let (h, _) = world.insert(
+        RigidBodyBuilder::dynamic().pose(to_pose(&obj.pose)),
+        builder
+            .density(obj.density)
+            .friction(o.object_friction)
+            .collision_groups(groups),
+    );
+    Ok(h)
+}
+
 /// A world of a table and objects.
 pub struct ObjectWorld {
     world: PhysicsWorld,
@@ -96,78 +199,15 @@ impl ObjectWorld {
         objects: &[ObjectSpec],
         o: &WorldOptions,
     ) -> Result<Self> {
-        if !(o.dt > 0.0) || o.substeps == 0 {
-            return Err(invalid("dt/substeps", "must be positive"));
-        }
-        let mut world = PhysicsWorld {
-            gravity: Vector::new(0.0, 0.0, -o.gravity),
-            ..PhysicsWorld::default()
-        };
-        world.integration_parameters.dt = o.dt / o.substeps as f64;
-        // Recycled contact points let a many-sided hull resting on the table creep (8 cm in
-        // 10 s for a 16-sided cylinder); Coulomb friction per contact point is the accurate
-        // model grasps need.
-        world.integration_parameters.contact_recycling = false;
-        world.integration_parameters.friction_model = FrictionModel::Coulomb;
+        let mut world = new_world(o)?;
         if let Some(t) = table {
-            if !(t.size[0] > 0.0 && t.size[1] > 0.0 && t.thickness > 0.0 && t.height.is_finite()) {
-                return Err(invalid("table", "needs a finite height and positive sizes"));
-            }
-            world.insert(
-                RigidBodyBuilder::fixed().translation(Vector::new(
-                    t.center[0],
-                    t.center[1],
-                    t.height - t.thickness / 2.0,
-                )),
-                ColliderBuilder::cuboid(t.size[0] / 2.0, t.size[1] / 2.0, t.thickness / 2.0)
-                    .friction(o.table_friction),
-            );
+            insert_table(&mut world, t, o, InteractionGroups::all())?;
         }
-        let mut handles = Vec::with_capacity(objects.len());
-        for (k, obj) in objects.iter().enumerate() {
-            let arg = format!("objects[{k}]");
-            check_points(&arg, &obj.vertices)?;
-            if !(obj.density > 0.0) {
-                return Err(invalid(
-                    &arg,
-                    format!("density must be positive, got {}", obj.density),
-                ));
-            }
-            let pts: Vec<Vector> = obj
-                .vertices
-                .iter()
-                .map(|p| Vector::new(p[0], p[1], p[2]))
-                .collect();
-            let extent = obj
-                .vertices
-                .iter()
-                .map(|p| Vector3::new(p[0], p[1], p[2]).norm())
-                .fold(0.0, f64::max);
-            if !(hull_volume(&pts) > 1e-9 * extent.powi(3)) {
-                return Err(invalid(
-                    &arg,
-                    "the mesh spans no volume (flat, a line or a point)",
-                ));
-            }
-            let builder = match obj.shape {
-                Shape::ConvexHull => {
-                    ColliderBuilder::convex_hull(&pts).expect("volume checked above")
-                }
-                Shape::ConvexDecomposition => {
-                    if obj.faces.iter().flatten().any(|&i| i as usize >= pts.len())
-                        || obj.faces.is_empty()
-                    {
-                        return Err(invalid(&arg, "faces are empty or out of range"));
-                    }
-                    ColliderBuilder::convex_decomposition(&pts, &obj.faces)
-                }
-            };
-            let (h, _) = world.insert(
-                RigidBodyBuilder::dynamic().pose(to_pose(&obj.pose)),
-                builder.density(obj.density).friction(o.object_friction),
-            );
-            handles.push(h);
-        }
+        let handles = objects
+            .iter()
+            .enumerate()
+            .map(|(k, obj)| insert_object(&mut world, k, obj, o, InteractionGroups::all()))
+            .collect::<Result<Vec<_>>>()?;
         Ok(ObjectWorld {
             world,
             objects: handles,

@@ -1,0 +1,771 @@
+//! A rapier world of the robot, a table and rigid objects, stepped at the control period with
+//! joint PD targets, and what a learner reads from it: joint state, site frames, object state
+//! and per-keypoint contact forces.
+//!
+//! The robot is built from its MJCF [`Model`] as rapier multibodies (reduced coordinates):
+//! one body per jointed MJCF body, with bodies without a joint welded to their parent; each arm
+//! hanging from the fixed root is its own multibody. Every joint driven by a position actuator
+//! gets an implicit PD motor (force-based, so gains are in N·m/rad as in MJCF; `dampratio`
+//! becomes `kv = 2·dampratio·sqrt(kp·m)` with `m` the joint's apparent inertia, MuJoCo's
+//! `dof_invweight0`). A fixed-tendon actuator `Σ cᵢ qᵢ` drives each of its joints with the
+//! gains scaled by `cⱼ Σ cᵢ`, which equals the tendon's stiffness when the joints move
+//! together. Joint damping, armature and friction loss are the MJCF values.
+//!
+//! Collision filtering: robot geoms touch objects and the table; objects touch everything; the
+//! robot never touches itself. Frames: world z up (gravity −z), metres, radians, seconds.
+
+use crate::error::{invalid, Result, SimError};
+use crate::kinematics::{GeomShape, JointKind, Model};
+use crate::world::{
+    from_pose, insert_object, insert_table, new_world, to_pose, ObjectSpec, TableSpec, WorldOptions,
+};
+use dexman_geom::Rigid;
+use nalgebra::{UnitQuaternion, Vector3};
+use rapier3d_f64::math::{Rotation, Vector};
+use rapier3d_f64::prelude::{
+    CCDSolver, CoefficientCombineRule, ColliderBuilder, GenericJointBuilder, Group,
+    InteractionGroups, InteractionTestMode, JointAxesMask, JointAxis, MassProperties, MotorModel,
+    MultibodyIndex, PhysicsPipeline, PhysicsWorld, RigidBodyBuilder, RigidBodyHandle,
+};
+
+const ROBOT: Group = Group::GROUP_1;
+const OBJECT: Group = Group::GROUP_2;
+const TABLE: Group = Group::GROUP_3;
+/// Collider `user_data` tags: the high bits say what the collider belongs to, the low bits
+/// which one.
+const TAG_ROBOT: u128 = 1 << 64;
+const TAG_OBJECT: u128 = 2 << 64;
+
+fn groups(member: Group, filter: Group) -> InteractionGroups {
+    InteractionGroups::new(member, filter, InteractionTestMode::And)
+}
+
+/// What the world builds of the robot.
+#[derive(Debug, Clone)]
+pub struct RobotSpec<'a> {
+    pub model: &'a Model,
+    /// Pose of the description's world frame in the scene.
+    pub base: Rigid,
+    /// Initial joint values `(dof,)`; also the initial PD targets.
+    pub q0: Vec<f64>,
+    /// Sites whose world frames the world reports, in this order.
+    pub sites: Vec<usize>,
+    /// Cancel gravity on the robot's links (the PD servos then hold a pose without sag, as
+    /// the gravity-compensated arms of a real humanoid do).
+    pub gravity_compensation: bool,
+    /// Sites that receive contact forces: each contact point on a robot body is given to the
+    /// nearest of these sites on the same body (after welding); points on bodies without one
+    /// are not counted.
+    pub contact_sites: Vec<usize>,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct JointSlot {
+    /// The joint's multibody (index into `SceneWorld::multibodies`) and link in it.
+    mb: usize,
+    link: usize,
+    axis: JointAxis,
+    /// Index of the joint's value in the rapier joint coordinates.
+    coord: usize,
+    /// `None` for a joint no position actuator drives.
+    gains: Option<(f64, f64)>,
+    max_force: f64,
+    range: (f64, f64),
+}
+
+/// A robot body as rapier sees it: a link and the offset of an MJCF body from it.
+#[derive(Debug, Clone, Copy)]
+struct Attach {
+    link: usize,
+    offset: Rigid,
+}
+
+/// A world of the robot, the table and the objects (see the module documentation).
+pub struct SceneWorld {
+    world: PhysicsWorld,
+    substeps: usize,
+    dt: f64,
+    links: Vec<RigidBodyHandle>,
+    multibodies: Vec<MultibodyIndex>,
+    joints: Vec<JointSlot>,
+    sites: Vec<Attach>,
+    contact_sites: Vec<Attach>,
+    objects: Vec<RigidBodyHandle>,
+    /// Normal impulse summed over the current control step, `(contact sites × objects)`.
+    impulse: Vec<f64>,
+}
+
+fn rigid(pos: &Vector3<f64>, rot: &UnitQuaternion<f64>) -> Rigid {
+    Rigid {
+        r: rot.to_rotation_matrix().into_inner(),
+        t: *pos,
+    }
+}
+
+fn vector(v: &Vector3<f64>) -> Vector {
+    Vector::new(v[0], v[1], v[2])
+}
+
+fn model_error(reason: String) -> SimError {
+    SimError::Model {
+        path: "robot".into(),
+        reason,
+    }
+}
+
+impl SceneWorld {
+    /// Builds the world. Errors name the body, geom or argument at fault.
+    pub fn new(
+        robot: Option<&RobotSpec>,
+        table: Option<&TableSpec>,
+        objects: &[ObjectSpec],
+        o: &WorldOptions,
+    ) -> Result<Self> {
+        let mut world = new_world(o)?;
+        if let Some(t) = table {
+            insert_table(&mut world, t, o, groups(TABLE, ROBOT | OBJECT))?;
+        }
+        let objects = objects
+            .iter()
+            .enumerate()
+            .map(|(k, obj)| {
+                let h = insert_object(&mut world, k, obj, o, groups(OBJECT, Group::ALL))?;
+                for c in world.bodies[h].colliders().to_vec() {
+                    world.colliders[c].user_data = TAG_OBJECT | k as u128;
+                }
+                Ok(h)
+            })
+            .collect::<Result<Vec<_>>>()?;
+        let mut s = SceneWorld {
+            world,
+            substeps: o.substeps,
+            dt: o.dt,
+            links: Vec::new(),
+            multibodies: Vec::new(),
+            joints: Vec::new(),
+            sites: Vec::new(),
+            contact_sites: Vec::new(),
+            objects,
+            impulse: Vec::new(),
+        };
+        if let Some(r) = robot {
+            s.build_robot(r)?;
+        }
+        s.impulse = vec![0.0; s.contact_sites.len() * s.objects.len()];
+        Ok(s)
+    }
+
+    fn build_robot(&mut self, r: &RobotSpec) -> Result<()> {
+        let m = r.model;
+        m.check_q("q0", &r.q0)?;
+        if r.q0.len() != m.dof() {
+            return Err(invalid(
+                "q0",
+                format!("expected {} joint values, got {}", m.dof(), r.q0.len()),
+            ));
+        }
+        for &s in r.sites.iter().chain(&r.contact_sites) {
+            if s >= m.sites.len() {
+                return Err(invalid("sites", format!("site index {s} out of range")));
+            }
+        }
+        let frames = m.frames(&r.q0);
+        let world = &mut self.world;
+        // Which link carries each MJCF body, and where the body sits on it.
+        let mut attach: Vec<Attach> = Vec::with_capacity(m.bodies.len());
+        // Per link: the MJCF body it starts at, the bodies welded to it.
+        let mut link_bodies: Vec<Vec<usize>> = Vec::new();
+        for (b, body) in m.bodies.iter().enumerate() {
+            if body.joints.len() > 1 {
+                return Err(model_error(format!(
+                    "body {} has {} joints; the simulator needs one joint per body (nest a body per joint)",
+                    body.name,
+                    body.joints.len()
+                )));
+            }
+            match (body.parent, body.joints.is_empty()) {
+                (Some(p), true) => {
+                    let a = attach[p];
+                    let offset = a.offset.compose(&rigid(&body.pos, &body.rot));
+                    link_bodies[a.link].push(b);
+                    attach.push(Attach {
+                        link: a.link,
+                        offset,
+                    });
+                }
+                _ => {
+                    attach.push(Attach {
+                        link: link_bodies.len(),
+                        offset: Rigid::identity(),
+                    });
+                    link_bodies.push(vec![b]);
+                }
+            }
+        }
+        // Rapier bodies: the root links fixed, the others dynamic, with the MJCF inertials
+        // (or, for a body without one, its geoms at their density).
+        let mut links = Vec::with_capacity(link_bodies.len());
+        for (l, bodies) in link_bodies.iter().enumerate() {
+            let first = &m.bodies[bodies[0]];
+            let pose = r.base.compose(&frames.bodies[bodies[0]]);
+            let mut mass = MassProperties::default();
+            for &b in bodies {
+                if let Some(i) = &m.bodies[b].inertial {
+                    let q = i.rot;
+                    let local = MassProperties::with_principal_inertia_frame(
+                        vector(&i.pos),
+                        i.mass,
+                        vector(&i.diag),
+                        Rotation::from_xyzw(q.i, q.j, q.k, q.w).normalize(),
+                    );
+                    mass += local.transform_by(&to_pose(&attach[b].offset));
+                }
+            }
+            let builder = if first.joints.is_empty() {
+                RigidBodyBuilder::fixed()
+            } else {
+                RigidBodyBuilder::dynamic()
+                    .can_sleep(false)
+                    .gravity_scale(if r.gravity_compensation { 0.0 } else { 1.0 })
+                    .additional_mass_properties(mass)
+            };
+            let h = world.insert_body(builder.pose(to_pose(&pose)));
+            for &b in bodies {
+                let body = &m.bodies[b];
+                for (gi, g) in body.geoms.iter().enumerate() {
+                    let collides = g.contype != 0 || g.conaffinity != 0;
+                    let builder = match &g.shape {
+                        GeomShape::Sphere { radius } => ColliderBuilder::ball(*radius),
+                        GeomShape::Capsule {
+                            radius,
+                            half_length,
+                        } => ColliderBuilder::capsule_z(*half_length, *radius),
+                        GeomShape::Cylinder {
+                            radius,
+                            half_length,
+                        } => ColliderBuilder::cylinder(*half_length, *radius),
+                        GeomShape::Box { half } => ColliderBuilder::cuboid(half[0], half[1], half[2]),
+                        GeomShape::Unsupported(kind) if !collides && body.inertial.is_some() => {
+                            let _ = kind;
+                            continue;
+                        }
+                        GeomShape::Unsupported(kind) => {
+                            return Err(model_error(format!(
+                                "body {} geom {gi}: type \"{kind}\" is not simulated; describe collision geometry with spheres, capsules, cylinders and boxes",
+                                body.name
+                            )))
+                        }
+                    };
+                    let mut local = attach[b].offset.compose(&rigid(&g.pos, &g.rot));
+                    if matches!(g.shape, GeomShape::Cylinder { .. }) {
+                        // Rapier's cylinders lie along y, MJCF's along z.
+                        local = local.compose(&rigid(
+                            &Vector3::zeros(),
+                            &UnitQuaternion::from_axis_angle(
+                                &Vector3::x_axis(),
+                                std::f64::consts::FRAC_PI_2,
+                            ),
+                        ));
+                    }
+                    let density = if body.inertial.is_some() {
+                        0.0
+                    } else {
+                        g.density
+                    };
+                    let groups = if collides {
+                        groups(ROBOT, OBJECT | TABLE)
+                    } else {
+                        InteractionGroups::none()
+                    };
+                    world.insert_collider(
+                        builder
+                            .position(to_pose(&local))
+                            .density(density)
+                            .friction(g.friction)
+                            // MuJoCo's rule: a contact takes the larger friction of its pair,
+                            // so the hand's 4.0 applies against any object.
+                            .friction_combine_rule(CoefficientCombineRule::Max)
+                            .collision_groups(groups)
+                            .user_data(TAG_ROBOT | l as u128),
+                        Some(h),
+                    );
+                }
+            }
+            let from_geoms = bodies
+                .iter()
+                .any(|&b| m.bodies[b].inertial.is_none() && !m.bodies[b].geoms.is_empty());
+            if !first.joints.is_empty() && !(mass.mass() > 0.0) && !from_geoms {
+                return Err(model_error(format!(
+                    "body {} has no mass (no inertial and no geoms)",
+                    first.name
+                )));
+            }
+            links.push(h);
+        }
+        // Joints. Each chain leaving a fixed link gets its own fixed anchor, so that each arm
+        // is a multibody of its own (two small mass matrices rather than one large one).
+        let mut slots: Vec<Option<JointSlot>> = vec![None; m.dof()];
+        for (l, bodies) in link_bodies.iter().enumerate() {
+            let b = bodies[0];
+            let body = &m.bodies[b];
+            let Some(&ji) = body.joints.first() else {
+                continue;
+            };
+            let j = &m.joints[ji];
+            let p = body.parent.expect("a jointed body has a parent link");
+            let pa = attach[p];
+            let mut parent = links[pa.link];
+            if m.bodies[link_bodies[pa.link][0]].joints.is_empty() {
+                let pose = *world.bodies[parent].position();
+                parent = world.insert_body(RigidBodyBuilder::fixed().pose(pose));
+            }
+            // The joint frame: x along the joint axis, at its anchor.
+            let along =
+                UnitQuaternion::rotation_between(&Vector3::x(), &j.axis).unwrap_or_else(|| {
+                    UnitQuaternion::from_axis_angle(&Vector3::z_axis(), std::f64::consts::PI)
+                });
+            let in_child = rigid(&j.anchor, &along);
+            let in_parent = pa
+                .offset
+                .compose(&rigid(&body.pos, &body.rot))
+                .compose(&in_child);
+            let (mask, axis, coord) = match j.kind {
+                JointKind::Hinge => (JointAxesMask::LOCKED_REVOLUTE_AXES, JointAxis::AngX, 3),
+                JointKind::Slide => (JointAxesMask::LOCKED_PRISMATIC_AXES, JointAxis::LinX, 0),
+            };
+            let mut jb = GenericJointBuilder::new(mask)
+                .local_frame1(to_pose(&in_parent))
+                .local_frame2(to_pose(&in_child))
+                .contacts_enabled(false);
+            let range = j.range.unwrap_or((f64::NEG_INFINITY, f64::INFINITY));
+            if let Some((lo, hi)) = j.range {
+                jb = jb.limits(axis, [lo, hi]);
+            }
+            world
+                .multibody_joints
+                .insert(parent, links[l], jb.build(), true)
+                .ok_or_else(|| model_error(format!("joint {}: rapier refused it", j.name)))?;
+            slots[ji] = Some(JointSlot {
+                mb: 0,
+                link: l,
+                axis,
+                coord,
+                gains: None,
+                max_force: f64::INFINITY,
+                range,
+            });
+        }
+        let mut joints: Vec<JointSlot> = slots
+            .into_iter()
+            .map(|s| s.expect("every joint sits on its own link"))
+            .collect();
+        // Multibody indices are final once every joint is in: resolve each joint's link.
+        let mut multibodies: Vec<MultibodyIndex> = Vec::new();
+        for s in joints.iter_mut() {
+            let id = world
+                .multibody_joints
+                .rigid_body_link(links[s.link])
+                .expect("a jointed body is a multibody link");
+            s.mb = multibodies
+                .iter()
+                .position(|&x| x == id.multibody)
+                .unwrap_or_else(|| {
+                    multibodies.push(id.multibody);
+                    multibodies.len() - 1
+                });
+            s.link = id.id;
+        }
+        // The per-DoF dynamics of the description, and each joint's apparent inertia.
+        let mut invweight = vec![0.0; m.dof()];
+        for (i, &id) in multibodies.iter().enumerate() {
+            let mb = world
+                .multibody_joints
+                .get_multibody_mut(id)
+                .expect("exists");
+            let mine: Vec<usize> = (0..joints.len()).filter(|&j| joints[j].mb == i).collect();
+            for &ji in &mine {
+                let aid = mb.link(joints[ji].link).expect("link").assembly_id();
+                let jd = &m.joints[ji];
+                mb.damping_mut()[aid] = jd.damping;
+                mb.armature_mut()[aid] = jd.armature;
+                mb.frictions_mut()[aid] = jd.frictionloss;
+            }
+            let w = mb.dof_inverse_inertia(&world.bodies);
+            for &ji in &mine {
+                invweight[ji] = w[mb.link(joints[ji].link).expect("link").assembly_id()];
+            }
+        }
+        for a in &m.actuators {
+            let sum: f64 = a.transmission.iter().map(|t| t.1).sum();
+            for &(ji, c) in &a.transmission {
+                let scale = (c * sum).abs();
+                let kp = a.kp * scale;
+                let kv = match a.dampratio {
+                    Some(d) if invweight[ji] > 0.0 => 2.0 * d * (kp / invweight[ji]).sqrt(),
+                    Some(_) => 0.0,
+                    None => a.kv * scale,
+                };
+                joints[ji].gains = Some((kp, kv));
+                if let Some((lo, hi)) = a.forcerange {
+                    joints[ji].max_force = lo.abs().max(hi.abs()) * c.abs();
+                }
+            }
+        }
+        self.links = links;
+        self.joints = joints;
+        self.multibodies = multibodies;
+        let site = |s: usize| {
+            let site = &m.sites[s];
+            let a = attach[site.body];
+            Attach {
+                link: a.link,
+                offset: a.offset.compose(&rigid(&site.pos, &site.rot)),
+            }
+        };
+        self.sites = r.sites.iter().map(|&s| site(s)).collect();
+        self.contact_sites = r.contact_sites.iter().map(|&s| site(s)).collect();
+        self.set_robot_state(&r.q0, None)?;
+        self.set_targets(&r.q0)?;
+        Ok(())
+    }
+
+    /// Number of joint values of the robot (0 without one).
+    pub fn dof(&self) -> usize {
+        self.joints.len()
+    }
+
+    pub fn num_objects(&self) -> usize {
+        self.objects.len()
+    }
+
+    pub fn num_sites(&self) -> usize {
+        self.sites.len()
+    }
+
+    pub fn num_contact_sites(&self) -> usize {
+        self.contact_sites.len()
+    }
+
+    /// A copy of this world with fresh solver workspaces: stepping the copy gives the same
+    /// results as stepping a world built the same way.
+    pub fn duplicate(&self) -> Self {
+        let w = &self.world;
+        SceneWorld {
+            world: PhysicsWorld {
+                gravity: w.gravity,
+                integration_parameters: w.integration_parameters,
+                physics_pipeline: PhysicsPipeline::new(),
+                collision_pipeline: Default::default(),
+                islands: w.islands.clone(),
+                broad_phase: w.broad_phase.clone(),
+                narrow_phase: w.narrow_phase.clone(),
+                bodies: w.bodies.clone(),
+                colliders: w.colliders.clone(),
+                impulse_joints: w.impulse_joints.clone(),
+                multibody_joints: w.multibody_joints.clone(),
+                soft_bodies: w.soft_bodies.clone(),
+                ccd_solver: CCDSolver::new(),
+            },
+            substeps: self.substeps,
+            dt: self.dt,
+            links: self.links.clone(),
+            multibodies: self.multibodies.clone(),
+            joints: self.joints.clone(),
+            sites: self.sites.clone(),
+            contact_sites: self.contact_sites.clone(),
+            objects: self.objects.clone(),
+            impulse: self.impulse.clone(),
+        }
+    }
+
+    /// Sets the PD targets `(dof,)`, clamped to the joint ranges; joints no actuator drives
+    /// ignore theirs.
+    pub fn set_targets(&mut self, targets: &[f64]) -> Result<()> {
+        if targets.len() != self.joints.len() {
+            return Err(invalid(
+                "targets",
+                format!(
+                    "expected {} values, got {}",
+                    self.joints.len(),
+                    targets.len()
+                ),
+            ));
+        }
+        dexman_geom::types::check_finite("targets", targets)?;
+        for (s, &t) in self.joints.iter().zip(targets) {
+            let Some((kp, kv)) = s.gains else { continue };
+            let mb = self
+                .world
+                .multibody_joints
+                .get_multibody_mut(self.multibodies[s.mb])
+                .expect("exists");
+            let data = &mut mb.link_mut(s.link).expect("link").joint.data;
+            data.set_motor_model(s.axis, MotorModel::ForceBased)
+                .set_motor_position(s.axis, t.clamp(s.range.0, s.range.1), kp, kv)
+                .set_motor_max_force(s.axis, s.max_force);
+        }
+        Ok(())
+    }
+
+    /// Puts the robot at `q (dof,)` with velocities `qd` (zero when `None`), without
+    /// simulating the motion in between.
+    pub fn set_robot_state(&mut self, q: &[f64], qd: Option<&[f64]>) -> Result<()> {
+        let n = self.joints.len();
+        if q.len() != n || qd.is_some_and(|v| v.len() != n) {
+            return Err(invalid("q", format!("expected {n} joint values")));
+        }
+        dexman_geom::types::check_finite("q", q)?;
+        if let Some(v) = qd {
+            dexman_geom::types::check_finite("qd", v)?;
+        }
+        for (i, &id) in self.multibodies.iter().enumerate() {
+            let mb = self
+                .world
+                .multibody_joints
+                .get_multibody_mut(id)
+                .expect("exists");
+            let (mut disp, mut vel) = (vec![0.0; mb.ndofs()], vec![0.0; mb.ndofs()]);
+            for (ji, s) in self.joints.iter().enumerate().filter(|(_, s)| s.mb == i) {
+                let l = mb.link(s.link).expect("link");
+                disp[l.assembly_id()] = q[ji] - l.joint().coords()[s.coord];
+                vel[l.assembly_id()] = qd.map_or(0.0, |v| v[ji]);
+            }
+            mb.apply_displacements(&disp);
+            mb.generalized_velocity_mut().copy_from_slice(&vel);
+            mb.forward_kinematics(&self.world.bodies, true);
+            mb.update_rigid_bodies(&mut self.world.bodies, true);
+        }
+        // Link velocities follow from the generalised ones at the next step; the broad phase
+        // sees the new poses then too.
+        Ok(())
+    }
+
+    /// Puts object `k` at `pose` at rest.
+    pub fn set_object_pose(&mut self, k: usize, pose: &Rigid) -> Result<()> {
+        let h = *self
+            .objects
+            .get(k)
+            .ok_or_else(|| invalid("object", format!("no object {k}")))?;
+        let b = &mut self.world.bodies[h];
+        b.set_position(to_pose(pose), true);
+        b.set_linvel(Vector::ZERO, true);
+        b.set_angvel(Vector::ZERO, true);
+        Ok(())
+    }
+
+    /// Advances one control period (`substeps` physics steps), summing the contact impulses
+    /// on the contact sites.
+    pub fn step(&mut self) {
+        self.impulse.iter_mut().for_each(|x| *x = 0.0);
+        for _ in 0..self.substeps {
+            self.world.step();
+            if !self.contact_sites.is_empty() && !self.objects.is_empty() {
+                self.gather_contacts();
+            }
+        }
+    }
+
+    fn gather_contacts(&mut self) {
+        let w = &self.world;
+        let n_obj = self.objects.len();
+        for pair in w.narrow_phase.contact_pairs() {
+            if !pair.has_any_active_contact() {
+                continue;
+            }
+            let (c1, c2) = (&w.colliders[pair.collider1], &w.colliders[pair.collider2]);
+            let (robot, object, robot_first) = match (c1.user_data >> 64, c2.user_data >> 64) {
+                (1, 2) => (c1, c2, true),
+                (2, 1) => (c2, c1, false),
+                _ => continue,
+            };
+            let link = (robot.user_data & u64::MAX as u128) as usize;
+            let k = (object.user_data & u64::MAX as u128) as usize;
+            let link_pose = from_pose(w.bodies[self.links[link]].position());
+            for manifold in pair.solver_manifolds() {
+                for pt in &manifold.points {
+                    if !(pt.data.impulse > 0.0) {
+                        continue;
+                    }
+                    let local = if robot_first {
+                        pt.local_p1
+                    } else {
+                        pt.local_p2
+                    };
+                    let p = robot.position().transform_point(local);
+                    let p = Vector3::new(p.x, p.y, p.z);
+                    let mut best = None;
+                    for (s, a) in self.contact_sites.iter().enumerate() {
+                        if a.link != link {
+                            continue;
+                        }
+                        let d = (link_pose.r * a.offset.t + link_pose.t - p).norm();
+                        if best.is_none_or(|(_, bd)| d < bd) {
+                            best = Some((s, d));
+                        }
+                    }
+                    if let Some((s, _)) = best {
+                        self.impulse[s * n_obj + k] += pt.data.impulse;
+                    }
+                }
+            }
+        }
+    }
+
+    /// Joint values `(dof,)`.
+    pub fn q(&self) -> Vec<f64> {
+        self.joints
+            .iter()
+            .map(|s| {
+                let mb = self
+                    .world
+                    .multibody_joints
+                    .get_multibody(self.multibodies[s.mb])
+                    .expect("exists");
+                mb.link(s.link).expect("link").joint().coords()[s.coord]
+            })
+            .collect()
+    }
+
+    /// Joint velocities `(dof,)`.
+    pub fn qd(&self) -> Vec<f64> {
+        self.joints
+            .iter()
+            .map(|s| {
+                let mb = self
+                    .world
+                    .multibody_joints
+                    .get_multibody(self.multibodies[s.mb])
+                    .expect("exists");
+                mb.joint_velocity(mb.link(s.link).expect("link"))[0]
+            })
+            .collect()
+    }
+
+    /// World frames of the reported sites.
+    pub fn site_poses(&self) -> Vec<Rigid> {
+        self.sites
+            .iter()
+            .map(|a| from_pose(self.world.bodies[self.links[a.link]].position()).compose(&a.offset))
+            .collect()
+    }
+
+    pub fn object_poses(&self) -> Vec<Rigid> {
+        self.objects
+            .iter()
+            .map(|h| from_pose(self.world.bodies[*h].position()))
+            .collect()
+    }
+
+    /// Linear (m/s) and angular (rad/s) velocity of each object, world frame.
+    pub fn object_velocities(&self) -> Vec<[f64; 6]> {
+        self.objects
+            .iter()
+            .map(|h| {
+                let b = &self.world.bodies[*h];
+                let (v, w) = (b.linvel(), b.angvel());
+                [v.x, v.y, v.z, w.x, w.y, w.z]
+            })
+            .collect()
+    }
+
+    /// Mean normal contact force (N) over the last control period on each contact site from
+    /// each object, `(contact sites × objects)` row-major.
+    pub fn contact_forces(&self) -> Vec<f64> {
+        self.impulse.iter().map(|i| i / self.dt).collect()
+    }
+
+    /// Pose of rapier body `link` (for tests and diagnostics).
+    pub fn link_pose(&self, link: usize) -> Rigid {
+        from_pose(self.world.bodies[self.links[link]].position())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::mjcf;
+
+    fn g1() -> Model {
+        let path = concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../../python/dexman/robots/g1_shadow.xml"
+        );
+        mjcf::load(std::path::Path::new(path)).unwrap()
+    }
+
+    fn robot(m: &Model, q0: Vec<f64>) -> RobotSpec<'_> {
+        let kp: Vec<usize> = m
+            .sites
+            .iter()
+            .enumerate()
+            .filter(|(_, s)| s.name.ends_with("_tip") || s.name.ends_with("_mcp"))
+            .map(|(i, _)| i)
+            .collect();
+        RobotSpec {
+            model: m,
+            base: Rigid::identity(),
+            q0,
+            sites: (0..m.sites.len()).collect(),
+            gravity_compensation: true,
+            contact_sites: kp,
+        }
+    }
+
+    #[test]
+    fn the_robot_holds_its_pose_and_matches_the_kinematics() {
+        let m = g1();
+        let mut q0 = vec![0.0; m.dof()];
+        q0[m.joint_index("left_elbow_joint").unwrap()] = 0.8;
+        q0[m.joint_index("right_shoulder_pitch_joint").unwrap()] = -0.5;
+        let mut w = SceneWorld::new(
+            Some(&robot(&m, q0.clone())),
+            None,
+            &[],
+            &WorldOptions::default(),
+        )
+        .unwrap();
+        let f = m.frames(&q0);
+        for (s, p) in w.site_poses().iter().enumerate() {
+            let want = m.site_frame(&f, s);
+            assert!((p.t - want.t).norm() < 1e-9, "site {}", m.sites[s].name);
+            assert!((p.r - want.r).norm() < 1e-9, "site {}", m.sites[s].name);
+        }
+        for _ in 0..30 {
+            w.step();
+        }
+        let q = w.q();
+        let err = q
+            .iter()
+            .zip(&q0)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0, f64::max);
+        assert!(err < 0.02, "max joint drift {err}");
+    }
+
+    #[test]
+    fn a_pd_joint_tracks_a_step_target() {
+        let m = g1();
+        let q0 = vec![0.0; m.dof()];
+        let mut w = SceneWorld::new(
+            Some(&robot(&m, q0.clone())),
+            None,
+            &[],
+            &WorldOptions::default(),
+        )
+        .unwrap();
+        let j = m.joint_index("left_elbow_joint").unwrap();
+        let f = m.joint_index("lh_FFJ3").unwrap();
+        let mut target = q0.clone();
+        target[j] = 0.6;
+        target[f] = 1.0;
+        w.set_targets(&target).unwrap();
+        let mut trace = Vec::new();
+        for _ in 0..60 {
+            w.step();
+            trace.push((w.q()[j], w.q()[f]));
+        }
+        let (e, fi) = trace[59];
+        assert!((e - 0.6).abs() < 0.01, "elbow {e}");
+        assert!((fi - 1.0).abs() < 0.05, "finger {fi}");
+    }
+}

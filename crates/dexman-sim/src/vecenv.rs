@@ -1,0 +1,195 @@
+//! N independent copies of a scene world stepped together, in parallel over worlds.
+//!
+//! Every world is a copy of one template built once; a reset replaces a world by a fresh copy
+//! of the template (so a reset world is bit-identical to a new one) and then applies the
+//! requested joint values and object poses plus a seeded perturbation of the object poses.
+//! Each world is stepped by one thread from start to end, so results do not depend on the
+//! number of threads; the perturbation of world `i` at its `k`-th reset depends only on
+//! `(seed, i, k)`.
+
+use crate::error::{invalid, Result};
+use crate::scene::SceneWorld;
+use dexman_geom::{parallel, Rigid};
+use nalgebra::{Rotation3, Unit, Vector3};
+use rand::{Rng, SeedableRng};
+use rand_pcg::Pcg64Mcg;
+
+/// Perturbation of the object poses at each reset.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct ResetNoise {
+    /// Standard deviation of the horizontal (x, y) offset, metres.
+    pub object_pos: f64,
+    /// The largest rotation about the vertical axis, radians (uniform in ±this).
+    pub object_yaw: f64,
+}
+
+/// Everything one step reports, flattened env-major.
+#[derive(Debug, Clone, Default)]
+pub struct Observation {
+    /// `(N, dof)` joint values and velocities.
+    pub q: Vec<f64>,
+    pub qd: Vec<f64>,
+    /// `(N, S)` frames of the reported sites.
+    pub sites: Vec<Rigid>,
+    /// `(N, O)` object poses and `(N, O, 6)` velocities (linear, angular).
+    pub objects: Vec<Rigid>,
+    pub object_velocities: Vec<f64>,
+    /// `(N, C, O)` mean normal contact force on each contact site from each object, N.
+    pub contact_forces: Vec<f64>,
+}
+
+pub struct VecEnv {
+    template: SceneWorld,
+    envs: Vec<SceneWorld>,
+    seed: u64,
+    resets: Vec<u64>,
+    noise: ResetNoise,
+}
+
+/// SplitMix64 finaliser: decorrelates nearby seeds.
+fn mix(mut z: u64) -> u64 {
+    z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+impl VecEnv {
+    /// `n` copies of `template`, each reset once (so each carries its own perturbation).
+    pub fn new(template: SceneWorld, n: usize, seed: u64, noise: ResetNoise) -> Result<Self> {
+        if n == 0 {
+            return Err(invalid("num_envs", "must be at least 1"));
+        }
+        let ok = |x: f64| x.is_finite() && x >= 0.0;
+        if !(ok(noise.object_pos) && ok(noise.object_yaw)) {
+            return Err(invalid("noise", "must be finite and non-negative"));
+        }
+        let mut v = VecEnv {
+            envs: (0..n).map(|_| template.duplicate()).collect(),
+            template,
+            seed,
+            resets: vec![0; n],
+            noise,
+        };
+        let all: Vec<usize> = (0..n).collect();
+        v.reset(&all, None, None)?;
+        Ok(v)
+    }
+
+    pub fn num_envs(&self) -> usize {
+        self.envs.len()
+    }
+
+    pub fn template(&self) -> &SceneWorld {
+        &self.template
+    }
+
+    /// Resets worlds `ids` to the template, then puts the robot at `q (len(ids)·dof)` (also
+    /// the PD targets) and the objects at `objects (len(ids)·O)` when given, else at the
+    /// template's; the object poses then get this reset's perturbation.
+    pub fn reset(
+        &mut self,
+        ids: &[usize],
+        q: Option<&[f64]>,
+        objects: Option<&[Rigid]>,
+    ) -> Result<()> {
+        let (dof, n_obj) = (self.template.dof(), self.template.num_objects());
+        let mut seen = vec![false; self.envs.len()];
+        for &i in ids {
+            if i >= self.envs.len() || std::mem::replace(&mut seen[i], true) {
+                return Err(invalid(
+                    "env_ids",
+                    format!("{i} is out of range or repeated"),
+                ));
+            }
+        }
+        if q.is_some_and(|q| q.len() != ids.len() * dof) {
+            return Err(invalid("q", format!("expected ({}, {dof})", ids.len())));
+        }
+        if objects.is_some_and(|o| o.len() != ids.len() * n_obj) {
+            return Err(invalid(
+                "object_poses",
+                format!("expected ({}, {n_obj}, 4, 4)", ids.len()),
+            ));
+        }
+        let start = self.template.object_poses();
+        for (r, &i) in ids.iter().enumerate() {
+            let mut w = self.template.duplicate();
+            if let Some(q) = q {
+                let qi = &q[r * dof..(r + 1) * dof];
+                w.set_robot_state(qi, None)?;
+                w.set_targets(qi)?;
+            }
+            let mut rng = Pcg64Mcg::seed_from_u64(mix(
+                mix(self.seed) ^ mix(i as u64 + 1).wrapping_add(self.resets[i])
+            ));
+            self.resets[i] += 1;
+            for k in 0..n_obj {
+                let mut p = objects.map_or(start[k], |o| o[r * n_obj + k]);
+                if self.noise.object_pos > 0.0 || self.noise.object_yaw > 0.0 {
+                    // Box–Muller: two normal draws for the horizontal offset.
+                    let (u1, u2): (f64, f64) = (rng.random::<f64>().max(1e-300), rng.random());
+                    let rad = (-2.0 * u1.ln()).sqrt() * self.noise.object_pos;
+                    let ang = std::f64::consts::TAU * u2;
+                    let yaw = (2.0 * rng.random::<f64>() - 1.0) * self.noise.object_yaw;
+                    let rz = Rotation3::from_axis_angle(&Unit::new_unchecked(Vector3::z()), yaw);
+                    p = Rigid {
+                        r: rz.into_inner() * p.r,
+                        t: p.t + Vector3::new(rad * ang.cos(), rad * ang.sin(), 0.0),
+                    };
+                }
+                w.set_object_pose(k, &p)?;
+            }
+            self.envs[i] = w;
+        }
+        Ok(())
+    }
+
+    /// Sets the PD targets `(N·dof)` and advances every world one control period.
+    pub fn step(&mut self, targets: &[f64]) -> Result<()> {
+        let dof = self.template.dof();
+        if targets.len() != self.envs.len() * dof {
+            return Err(invalid(
+                "joint_targets",
+                format!(
+                    "expected ({}, {dof}), got {} values",
+                    self.envs.len(),
+                    targets.len()
+                ),
+            ));
+        }
+        dexman_geom::types::check_finite("joint_targets", targets)?;
+        parallel::for_each_chunk_mut(&mut self.envs, 1, |i, w| {
+            let w = &mut w[0];
+            w.set_targets(&targets[i * dof..(i + 1) * dof])
+                .expect("checked above");
+            w.step();
+        });
+        Ok(())
+    }
+
+    /// The state of every world.
+    pub fn observe(&self) -> Observation {
+        let per: Vec<Observation> = parallel::map_range(self.envs.len(), 4, |i| {
+            let w = &self.envs[i];
+            Observation {
+                q: w.q(),
+                qd: w.qd(),
+                sites: w.site_poses(),
+                objects: w.object_poses(),
+                object_velocities: w.object_velocities().concat(),
+                contact_forces: w.contact_forces(),
+            }
+        });
+        let mut out = Observation::default();
+        for o in per {
+            out.q.extend(o.q);
+            out.qd.extend(o.qd);
+            out.sites.extend(o.sites);
+            out.objects.extend(o.objects);
+            out.object_velocities.extend(o.object_velocities);
+            out.contact_forces.extend(o.contact_forces);
+        }
+        out
+    }
+}
