@@ -238,10 +238,12 @@ class Scene:
         except KeyError as exc:
             raise InvalidInputError(f"{directory}: not a saved Scene (no {exc})") from exc
 
-    def to_mjcf(self, path: str | os.PathLike) -> Path:
+    def to_mjcf(self, path: str | os.PathLike, *, gravity_compensation: bool = True) -> Path:
         """Writes the scene as one MJCF file MuJoCo loads: the robot description inlined
         under a body at ``robot_base``, the table, and each object as a free body with its
-        mesh. Friction: robot hand geoms 4.0 (as described), objects 1.0, table 0.25."""
+        mesh. Friction: robot hand geoms 4.0 (as described), objects 1.0, table 0.25. With
+        ``gravity_compensation`` every robot body gets ``gravcomp="1"``, as
+        :class:`SimConfig`'s default cancels gravity on the robot."""
         from dexman import robot as robot_mod
 
         src = robot_mod.load(self.robot).mjcf_path
@@ -253,6 +255,9 @@ class Scene:
         for child in list(world):
             world.remove(child)
             base.append(child)
+        if gravity_compensation:
+            for body in base.iter("body"):
+                body.set("gravcomp", "1")
         world.append(base)
         t = self.table
         world.append(ET.Element(
