@@ -137,7 +137,7 @@ def test_the_hand_closing_on_a_box_lifts_it_and_holds_it_for_3_s(robot):
     right = robot.hands.index("right")
     q_grasp = _ik(robot, _wrist_over_box(), np.zeros(robot.dof))
     q_open = _hand_shape(robot, q_grasp, -0.012)
-    q_close = _hand_shape(robot, q_grasp, 0.012)
+    q_close = _hand_shape(robot, q_grasp, 0.006)
     q_above = _ik(robot, _wrist_over_box(0.05), q_open)
     q_lift = _ik(robot, _wrist_over_box(0.10), q_close)
     env = sim.VecEnv(box_scene(), robot, q0=q_above)
@@ -148,8 +148,10 @@ def test_the_hand_closing_on_a_box_lifts_it_and_holds_it_for_3_s(robot):
         for k in range(n):
             s = env.step((a + (k + 1) / n * (b - a))[None])
 
-    move(q_above, q_open, 25)  # descend around the box
-    move(q_open, q_close, 30)  # close
+    move(q_above, q_above, 5)
+    move(q_above, q_open, 20)  # descend around the box
+    move(q_open, q_close, 20)  # close
+    move(q_close, q_close, 10)  # let the fingers squeeze
     assert s.contacts[0, right, 0, 0] and s.contacts[0, right, 1:5, 0].any()
     move(q_close, q_lift, 30)  # lift the wrist 10 cm in 1 s
     z_lifted = s.object_poses[0, 0, 2, 3] - BOX_AT[2]

@@ -117,7 +117,7 @@ impl VecEnv {
             let mut w = self.template.duplicate();
             if let Some(q) = q {
                 let qi = &q[r * dof..(r + 1) * dof];
-                w.set_robot_state(qi, None)?;
+                w.set_robot_state(qi)?;
                 w.set_targets(qi)?;
             }
             let mut rng = Pcg64Mcg::seed_from_u64(mix(
