@@ -15,7 +15,8 @@ def test_readme_python_example_runs(capsys):
         exec(compile(code, str(README), "exec"), {})
     out = capsys.readouterr().out.strip().splitlines()
     assert "1.0" in out  # the geometry example's AUC of a perfect trajectory
-    assert out[-1] == "True True"  # the robot example's IK
+    assert "True True" in out  # the robot example's IK
+    assert out[-1] == "(4, 2, 9, 3) (4, 2, 9, 1)"  # the simulation example's state
 
 
 def test_readme_starts_with_the_two_commands():

@@ -969,4 +969,61 @@ mod tests {
         assert!((e - 0.6).abs() < 0.01, "elbow {e}");
         assert!((fi - 1.0).abs() < 0.05, "finger {fi}");
     }
+
+    #[test]
+    fn unbuildable_descriptions_are_named() {
+        let text = |geom: &str, joints: &str| {
+            format!(
+                r#"<mujoco><worldbody><body name="base"><body name="arm">{joints}
+                <inertial mass="1" diaginertia="0.01 0.01 0.01"/>{geom}</body></body>
+                </worldbody></mujoco>"#
+            )
+        };
+        let j = r#"<joint name="a" axis="0 0 1"/>"#;
+        for (geom, joints, says) in [
+            (
+                r#"<geom type="mesh" mesh="m"/>"#,
+                j,
+                "type \"mesh\" is not simulated",
+            ),
+            (
+                r#"<geom size="0.1"/>"#,
+                r#"<joint name="a"/><joint name="b" axis="1 0 0"/>"#,
+                "2 joints",
+            ),
+        ] {
+            let m = mjcf::parse(&text(geom, joints), "t.xml").unwrap();
+            let spec = RobotSpec {
+                model: &m,
+                base: Rigid::identity(),
+                q0: vec![0.0; m.dof()],
+                sites: vec![],
+                gravity_compensation: true,
+                contact_sites: vec![],
+            };
+            let e = SceneWorld::new(Some(&spec), None, &[], &WorldOptions::default())
+                .err()
+                .expect("refused")
+                .to_string();
+            assert!(e.contains("arm") && e.contains(says), "{e}");
+        }
+        // A visual-only mesh is fine.
+        let m = mjcf::parse(
+            &text(
+                r#"<geom type="mesh" mesh="m" contype="0" conaffinity="0"/>"#,
+                j,
+            ),
+            "t.xml",
+        )
+        .unwrap();
+        let spec = RobotSpec {
+            model: &m,
+            base: Rigid::identity(),
+            q0: vec![0.0],
+            sites: vec![],
+            gravity_compensation: true,
+            contact_sites: vec![],
+        };
+        assert!(SceneWorld::new(Some(&spec), None, &[], &WorldOptions::default()).is_ok());
+    }
 }
