@@ -1,0 +1,450 @@
+"""Procedural demonstrations with ground truth: one or two hands reach an object on a table,
+grasp it (fingertips on its surface), lift, move and turn it, put it down and let go, seen by
+a static third-person camera from above.
+
+``generate(spec, out_dir, seed)`` writes a demo folder that :func:`dexman.sources.load_demo`
+reads: ``frames/`` (RGB PNGs), ``depth/`` (16-bit PNGs, millimetres; or overlapping chunks in
+``depth/chunk_KKK/`` with ``depth/chunks.json``), ``masks/`` (object), ``hand_masks/``,
+``intrinsics.json``, ``object.obj``, ``hands.npz`` (camera-frame keypoints with estimator-like
+noise), ``body.npz`` (hips and pelvis) and, with ``pose_sidecar``, ``poses.npz``. The truth is
+``truth.npz`` and the spec ``spec.json``.
+
+Frames: the generator works in the simulator frame (z up, the person where the robot stands,
+facing +x; see :mod:`dexman.sim`) and renders through ``T_sim_cam``; every sidecar is in the
+camera frame (OpenCV: x right, y down, z forward), as an estimator's output would be.
+Images are rendered with the geometry core's rasteriser; surfaces carry a procedural texture
+fixed to them, so that point trackers have something to follow.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from dexman import geom
+from dexman.errors import InvalidInputError
+
+__all__ = ["HUMAN_PELVIS", "SynthSpec", "generate", "hand_template"]
+
+HUMAN_PELVIS = np.array([0.0, 0.0, 0.793])
+"""Where the synthetic person's pelvis is in the simulator frame: the robot's pelvis."""
+_HIP = np.array([0.0, 0.09, 0.0])
+"""Half the hip width, along +y (the person's left), metres."""
+
+# 21-keypoint hand (MediaPipe/MANO order) of a right hand in its wrist frame, fingers along
+# +x, palm facing -z, thumb towards +y: MCP bases and phalanx lengths (metres).
+_MCP = np.array([[0.085, 0.025, 0.0], [0.090, 0.004, 0.0], [0.085, -0.015, 0.0],
+                 [0.076, -0.032, 0.0]])  # fmt: skip
+_PHALANX = np.array([[0.040, 0.024, 0.020], [0.045, 0.027, 0.021], [0.042, 0.025, 0.021],
+                     [0.033, 0.019, 0.018]])  # fmt: skip
+_THUMB = np.array([[0.025, 0.022, -0.010], [0.048, 0.042, -0.016], [0.070, 0.056, -0.020],
+                   [0.090, 0.066, -0.024]])  # fmt: skip
+_BONES = [(0, 1), (1, 2), (2, 3), (3, 4), (0, 5), (5, 6), (6, 7), (7, 8), (0, 9), (9, 10),
+          (10, 11), (11, 12), (0, 13), (13, 14), (14, 15), (15, 16), (0, 17), (17, 18),
+          (18, 19), (19, 20), (5, 9), (9, 13), (13, 17)]  # fmt: skip
+
+
+def hand_template(curl: float = 0.0, side: str = "right") -> np.ndarray:
+    """``(21, 3)`` keypoints of a hand in its wrist frame (fingers +x, palm -z; thumb +y for
+    the right hand, -y for the left) with every finger flexed by ``curl`` radians per joint."""
+    kp = np.zeros((21, 3))
+    kp[1:5] = _THUMB
+    for f in range(4):
+        p, ang = _MCP[f].copy(), 0.0
+        kp[5 + 4 * f] = p
+        for k, length in enumerate(_PHALANX[f]):
+            ang += curl * (1.0, 1.1, 0.8)[k]
+            p = p + length * np.array([math.cos(ang), 0.0, -math.sin(ang)])
+            kp[6 + 4 * f + k] = p
+    if side == "left":
+        kp[:, 1] *= -1
+    return kp
+
+
+@dataclass
+class SynthSpec:
+    """What to generate. Lengths in metres, angles in radians, times in frames."""
+
+    object: str = "box"
+    """``"box"``, ``"cylinder"`` or the path of a mesh file trimesh reads."""
+    size: tuple[float, float, float] = (0.06, 0.06, 0.06)
+    """Box extents, or (diameter, diameter, height) of a cylinder; a mesh is scaled to fit."""
+    hands: int = 1
+    """1 (the right hand) or 2 (both hands, one at each end of the object)."""
+    object_xy: tuple[float, float] = (0.33, -0.15)
+    """Start position on the table, simulator frame (the robot's workspace)."""
+    table_height: float = 0.75
+    frames: int = 90
+    fps: float = 30.0
+    lift: float = 0.10
+    move: tuple[float, float] = (0.03, 0.03)
+    turn: float = 0.3
+    """Rotation about the vertical while lifted."""
+    image_size: tuple[int, int] = (240, 320)
+    """(height, width) pixels."""
+    fov: float = 0.85
+    """Horizontal field of view."""
+    camera_position: tuple[float, float, float] = (0.72, -0.62, 1.16)
+    camera_target: tuple[float, float, float] = (0.31, -0.10, 0.80)
+    hand_jitter: float = 0.004
+    """Standard deviation of the noise on every sidecar hand keypoint."""
+    depth_noise: float = 0.001
+    depth_chunks: tuple[int, int] | None = None
+    """``(length, overlap)``: write depth as overlapping chunks, each with its own affine error."""
+    chunk_scale_std: float = 0.05
+    chunk_offset_std: float = 0.02
+    pose_sidecar: bool = False
+    pose_jitter: tuple[float, float] = (0.01, 0.005)
+    """(rotation rad, translation m) noise of the ``poses.npz`` sidecar."""
+    masks: bool = True
+    """Write object masks for every frame (else only the first)."""
+    occluder: bool = True
+    """Render the hands (they hide parts of the object)."""
+    name: str = "synthetic"
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self.size = tuple(float(s) for s in self.size)
+        if len(self.size) != 3 or not all(0.005 < s < 1.0 for s in self.size):
+            raise InvalidInputError(f"size: three extents in (0.005, 1) m, got {self.size}")
+        if self.hands not in (1, 2):
+            raise InvalidInputError(f"hands: 1 or 2, got {self.hands!r}")
+        if not (isinstance(self.frames, int) and 20 <= self.frames <= 100_000):
+            raise InvalidInputError(f"frames: an integer >= 20, got {self.frames!r}")
+        if not self.fps > 0:
+            raise InvalidInputError(f"fps: must be positive, got {self.fps}")
+        h, w = self.image_size
+        if not (16 <= h <= 4096 and 16 <= w <= 4096):
+            raise InvalidInputError(f"image_size: (height, width) in [16, 4096], got {h, w}")
+        if self.depth_chunks is not None:
+            length, overlap = self.depth_chunks
+            if not 0 < overlap < length:
+                raise InvalidInputError(
+                    f"depth_chunks: 0 < overlap < length, got {self.depth_chunks}"
+                )
+
+    @classmethod
+    def from_json(cls, path: str | os.PathLike) -> SynthSpec:
+        try:
+            data = json.loads(Path(path).read_text())
+        except (OSError, ValueError) as exc:
+            raise InvalidInputError(f"{path}: not a readable JSON spec ({exc})") from exc
+        for k in ("size", "object_xy", "move", "image_size", "camera_position",
+                  "camera_target", "pose_jitter", "depth_chunks"):  # fmt: skip
+            if isinstance(data.get(k), list):
+                data[k] = tuple(data[k])
+        try:
+            return cls(**data)
+        except TypeError as exc:
+            raise InvalidInputError(f"{path}: {exc}") from exc
+
+
+# ------------------------------------------------------------------------------ geometry
+
+
+def _object_mesh(spec: SynthSpec):
+    import trimesh
+
+    sx, sy, sz = spec.size
+    if spec.object == "box":
+        mesh = trimesh.creation.box(extents=spec.size)
+    elif spec.object == "cylinder":
+        mesh = trimesh.creation.cylinder(radius=sx / 2, height=sz, sections=24)
+        mesh.apply_scale([1.0, sy / sx, 1.0])
+    else:
+        try:
+            mesh = trimesh.load(spec.object, force="mesh")
+        except Exception as exc:
+            raise InvalidInputError(f"object: cannot read mesh {spec.object!r}: {exc}") from exc
+        mesh.apply_translation(-mesh.bounds.mean(axis=0))
+        mesh.apply_scale(np.min(np.array(spec.size) / np.ptp(mesh.bounds, axis=0)))
+    return np.asarray(mesh.vertices, float), np.asarray(mesh.faces, np.int64)
+
+
+def _look_at(eye, target) -> np.ndarray:
+    """``T_sim_cam`` of an OpenCV camera at ``eye`` looking at ``target`` (z up)."""
+    eye, target = np.asarray(eye, float), np.asarray(target, float)
+    z = target - eye
+    z /= np.linalg.norm(z)
+    x = np.cross(z, [0.0, 0.0, 1.0])
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    T = np.eye(4)
+    T[:3, :3] = np.stack([x, y, z], axis=1)
+    T[:3, 3] = eye
+    return T
+
+
+def _smooth(u: np.ndarray) -> np.ndarray:
+    u = np.clip(u, 0.0, 1.0)
+    return u * u * (3 - 2 * u)
+
+
+def _rotz(a: float) -> np.ndarray:
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
+
+
+def _grasp(vertices, faces, side: str, y_centre: float) -> tuple[np.ndarray, np.ndarray]:
+    """Open and closed keypoints ``(21, 3)`` of a top-down grasp in the object frame: palm
+    above, fingers along +x wrapping the far side, thumb on the near side, tips on the
+    surface."""
+    lo, hi = vertices.min(axis=0), vertices.max(axis=0)
+    R = np.diag([1.0, 1.0, 1.0])
+    wrist = np.array([hi[0] - 0.085, y_centre, hi[2] + 0.018])
+    best, best_err = 0.0, np.inf
+    for curl in np.linspace(0.1, 1.4, 27):
+        kp = hand_template(curl, side) @ R.T + wrist
+        err = abs(np.mean(kp[[8, 12, 16], 0]) - hi[0]) + abs(np.mean(kp[[8, 12, 16], 2]))
+        if err < best_err:
+            best, best_err = curl, err
+    closed = hand_template(best, side) @ R.T + wrist
+    # The thumb opposes the fingers on the near side.
+    sgn = 1.0 if side == "right" else -1.0
+    near = np.array([lo[0], y_centre + sgn * 0.015, 0.3 * hi[2]])
+    base = closed[1]
+    for k, frac in zip((2, 3, 4), (0.4, 0.75, 1.0), strict=True):
+        mid = base + frac * (near - base)
+        mid[0] -= 0.012 * math.sin(math.pi * frac)
+        closed[k] = mid
+    tips = closed[[4, 8, 12, 16, 20]]
+    on = geom.closest_points_on_mesh(tips, vertices, faces).points
+    closed[[4, 8, 12, 16, 20]] = on
+    opened = hand_template(0.15, side) @ R.T + wrist + [0, 0, 0.015]
+    return opened, closed
+
+
+def _segments(kp: np.ndarray) -> np.ndarray:
+    return np.array([[kp[a], kp[b]] for a, b in _BONES])
+
+
+def _hand_mesh(kp_cam: np.ndarray, radius: float = 0.009):
+    """A triangle mesh of capsule-like bones (8-sided prisms) through the keypoints."""
+    n_side = 8
+    ang = np.linspace(0, 2 * np.pi, n_side, endpoint=False)
+    verts, faces = [], []
+    for a, b in _segments(kp_cam):
+        d = b - a
+        length = np.linalg.norm(d)
+        if length < 1e-6:
+            continue
+        d = d / length
+        u = np.cross(d, [1.0, 0, 0])
+        if np.linalg.norm(u) < 1e-3:
+            u = np.cross(d, [0, 1.0, 0])
+        u /= np.linalg.norm(u)
+        v = np.cross(d, u)
+        ring = radius * (np.cos(ang)[:, None] * u + np.sin(ang)[:, None] * v)
+        a2, b2 = a - d * radius * 0.7, b + d * radius * 0.7
+        start = sum(len(x) for x in verts)
+        verts.append(np.vstack([a2 + ring, b2 + ring, a2[None], b2[None]]))
+        for i in range(n_side):
+            j = (i + 1) % n_side
+            faces += [[start + i, start + j, start + n_side + i],
+                      [start + j, start + n_side + j, start + n_side + i],
+                      [start + 2 * n_side, start + j, start + i],
+                      [start + 2 * n_side + 1, start + n_side + i, start + n_side + j]]  # fmt: skip
+    return np.vstack(verts), np.array(faces, np.int64)
+
+
+def _texture(points: np.ndarray, phases: np.ndarray, scale: float) -> np.ndarray:
+    """A smooth random texture ``(N,)`` in [0, 1] of 3-D points: a sum of plane waves."""
+    w = phases[:, :3] * scale
+    s = np.sin(points @ w.T + phases[:, 3]).mean(axis=1)
+    return 0.5 + 0.9 * s
+
+
+# ------------------------------------------------------------------------------ the demo
+
+
+def _trajectory(spec: SynthSpec, T0: np.ndarray):
+    """Object poses ``(T, 4, 4)`` (sim frame) and per frame the hand phase: 0 approach →
+    1 grasped → back to 0 after release, and a 0..1 closing amount."""
+    n = spec.frames
+    t = np.arange(n) / (n - 1)
+    k = np.array([0.0, 0.22, 0.30, 0.48, 0.68, 0.82, 0.90, 1.0])
+    # approach | close | lift | move+turn | lower | open | retreat
+    lift = _smooth((t - k[2]) / (k[3] - k[2])) - _smooth((t - k[4]) / (k[5] - k[4]))
+    move = _smooth((t - k[3]) / (k[4] - k[3]))
+    poses = np.repeat(T0[None], n, axis=0)
+    poses[:, 2, 3] += spec.lift * lift
+    poses[:, 0, 3] += spec.move[0] * move
+    poses[:, 1, 3] += spec.move[1] * move
+    for i in range(n):
+        poses[i, :3, :3] = _rotz(spec.turn * move[i]) @ T0[:3, :3]
+    approach = _smooth(t / k[1]) * (1 - _smooth((t - k[6]) / (k[7] - k[6])))
+    close = _smooth((t - k[1]) / (k[2] - k[1])) * (1 - _smooth((t - k[5]) / (k[6] - k[5])))
+    return poses, approach, close
+
+
+def generate(spec: SynthSpec, out_dir: str | os.PathLike, seed: int = 0) -> Path:
+    """Writes one synthetic demo into ``out_dir`` (created; existing files are replaced) and
+    returns its path. The same ``spec`` and ``seed`` give the same files."""
+    import cv2
+
+    rng = np.random.default_rng(seed)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    vertices, faces = _object_mesh(spec)
+    T0 = np.eye(4)
+    T0[:3, 3] = [*spec.object_xy, spec.table_height - vertices[:, 2].min()]
+    poses, approach, close = _trajectory(spec, T0)
+    sides = ["right"] if spec.hands == 1 else ["left", "right"]
+    ext = vertices.max(axis=0)
+    grasps = {}
+    for side in sides:
+        yc = 0.0 if spec.hands == 1 else (1 if side == "left" else -1) * 0.55 * ext[1]
+        grasps[side] = _grasp(vertices, faces, side, yc)
+    n = spec.frames
+    hands_sim = np.full((n, 2, 21, 3), np.nan)
+    lift_off = np.array([-0.05, 0.0, 0.14])
+    for i in range(n):
+        for side in sides:
+            opened, closed = grasps[side]
+            kp_obj = opened + close[i] * (closed - opened)
+            kp = kp_obj @ poses[i, :3, :3].T + poses[i, :3, 3]
+            hands_sim[i, ("left", "right").index(side)] = kp + (1 - approach[i]) * lift_off
+    # Camera.
+    H, W = spec.image_size
+    f = W / 2 / math.tan(spec.fov / 2)
+    K = np.array([[f, 0, W / 2 - 0.5], [0, f, H / 2 - 0.5], [0, 0, 1.0]])
+    T_sim_cam = _look_at(spec.camera_position, spec.camera_target)
+    T_cam_sim = np.linalg.inv(T_sim_cam)
+    T_cam_obj = T_cam_sim @ poses
+    hands_cam = hands_sim @ T_cam_sim[:3, :3].T + T_cam_sim[:3, 3]
+    # Table: a box whose top is the table plane.
+    import trimesh
+
+    table = trimesh.creation.box(extents=(1.2, 1.6, 0.04))
+    T_table = np.eye(4)
+    T_table[:3, 3] = [0.45, 0.0, spec.table_height - 0.02]
+    tv, tf = np.asarray(table.vertices), np.asarray(table.faces, np.int64)
+    d_table, m_table = geom.rasterize(tv, tf, T_cam_sim @ T_table, K, H, W)
+    d_obj, m_obj = geom.rasterize(vertices, faces, T_cam_obj, K, H, W)
+    phases_obj = np.c_[rng.normal(size=(6, 3)), rng.uniform(0, 2 * np.pi, 6)]
+    phases_tab = np.c_[rng.normal(size=(6, 3)), rng.uniform(0, 2 * np.pi, 6)]
+    colour = rng.uniform(0.3, 1.0, 3)
+    v, u = np.mgrid[0:H, 0:W]
+    rays = np.stack([(u - K[0, 2]) / f, (v - K[1, 2]) / f, np.ones_like(u, float)], -1)
+    for sub in ("frames", "depth", "masks", "hand_masks"):
+        (out / sub).mkdir(exist_ok=True)
+    truth_masks = np.zeros((n, H, W), bool)
+    depth_true = np.zeros((n, H, W))
+    for i in range(n):
+        big = 1e9
+        dt = np.where(m_table, d_table, big)
+        do = np.where(m_obj[i], d_obj[i], big)
+        dh = np.full((H, W), big)
+        if spec.occluder:
+            for s in range(2):
+                if not np.isnan(hands_cam[i, s]).any():
+                    hv, hf = _hand_mesh(hands_cam[i, s])
+                    d, m = geom.rasterize(hv, hf, np.eye(4), K, H, W)
+                    dh = np.minimum(dh, np.where(m, d, big))
+        depth = np.minimum(np.minimum(dt, do), dh)
+        which = np.argmin(np.stack([dt, do, dh]), axis=0)
+        which[depth >= big] = 3
+        depth[depth >= big] = 0.0
+        img = np.full((H, W, 3), 0.15)
+        pts = rays * depth[..., None]
+        sel = which == 0
+        p_sim = pts[sel] @ T_sim_cam[:3, :3].T + T_sim_cam[:3, 3]
+        img[sel] = (0.55 + 0.35 * _texture(p_sim, phases_tab, 25.0))[:, None] * [0.8, 0.62, 0.45]
+        sel = which == 1
+        Ti = np.linalg.inv(T_cam_obj[i])
+        p_obj = pts[sel] @ Ti[:3, :3].T + Ti[:3, 3]
+        img[sel] = _texture(p_obj, phases_obj, 90.0)[:, None] * colour
+        sel = which == 2
+        img[sel] = [0.85, 0.65, 0.55]
+        img = np.clip(img + rng.normal(0, 0.01, img.shape), 0, 1)
+        mask = which == 1
+        truth_masks[i] = mask
+        depth_true[i] = depth
+        cv2.imwrite(str(out / "frames" / f"{i:06d}.png"), (img[..., ::-1] * 255).astype(np.uint8))
+        if spec.masks or i == 0:
+            cv2.imwrite(str(out / "masks" / f"{i:06d}.png"), mask.astype(np.uint8) * 255)
+        cv2.imwrite(str(out / "hand_masks" / f"{i:06d}.png"), (which == 2).astype(np.uint8) * 255)
+    _write_depth(out, spec, depth_true, rng)
+    # Sidecars in the camera frame.
+    noisy = hands_cam + rng.normal(0, spec.hand_jitter, hands_cam.shape)
+    valid = ~np.isnan(hands_cam).any(axis=-1).any(axis=-1)
+    np.savez(out / "hands.npz", keypoints=np.nan_to_num(noisy), valid=valid)
+    hips_sim = np.array([HUMAN_PELVIS + _HIP, HUMAN_PELVIS - _HIP])
+    hips_cam = hips_sim @ T_cam_sim[:3, :3].T + T_cam_sim[:3, 3]
+    pelvis_cam = HUMAN_PELVIS @ T_cam_sim[:3, :3].T + T_cam_sim[:3, 3]
+    np.savez(
+        out / "body.npz",
+        hips=np.repeat(hips_cam[None], n, 0),
+        pelvis=np.repeat(pelvis_cam[None], n, 0),
+    )
+    if spec.pose_sidecar:
+        rot, trans = spec.pose_jitter
+        P = T_cam_obj.copy()
+        for i in range(n):
+            w = rng.normal(0, rot / math.sqrt(3), 3)
+            P[i, :3, :3] = _rodrigues(w) @ P[i, :3, :3]
+            P[i, :3, 3] += rng.normal(0, trans / math.sqrt(3), 3)
+        np.savez(out / "poses.npz", poses=P)
+    (out / "intrinsics.json").write_text(
+        json.dumps({"K": K.tolist(), "height": H, "width": W, "fps": spec.fps})
+    )
+    _write_obj(out / "object.obj", vertices, faces)
+    np.savez(
+        out / "truth.npz", hands_sim=hands_sim, hands_cam=hands_cam, T_cam_obj=T_cam_obj,
+        T_sim_obj=poses, T_sim_cam=T_sim_cam, K=K, vertices=vertices, faces=faces,
+        table_height=spec.table_height, hips_sim=hips_sim, pelvis_sim=HUMAN_PELVIS,
+        masks=np.packbits(truth_masks, axis=-1), depth=depth_true.astype(np.float32),
+    )  # fmt: skip
+    spec_dict = asdict(spec)
+    spec_dict["seed"] = seed
+    (out / "spec.json").write_text(json.dumps(spec_dict, indent=1))
+    return out
+
+
+def _rodrigues(w: np.ndarray) -> np.ndarray:
+    th = np.linalg.norm(w)
+    if th < 1e-12:
+        return np.eye(3)
+    k = w / th
+    Kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + math.sin(th) * Kx + (1 - math.cos(th)) * Kx @ Kx
+
+
+def _write_depth(out: Path, spec: SynthSpec, depth: np.ndarray, rng) -> None:
+    import cv2
+
+    def png(path: Path, d: np.ndarray) -> None:
+        mm = np.clip(np.round(d * 1000.0), 0, 65535).astype(np.uint16)
+        cv2.imwrite(str(path), mm)
+
+    n = len(depth)
+    noise = lambda d: np.where(d > 0, d + rng.normal(0, spec.depth_noise, d.shape), 0.0)  # noqa: E731
+    if spec.depth_chunks is None:
+        for i in range(n):
+            png(out / "depth" / f"{i:06d}.png", noise(depth[i]))
+        return
+    length, overlap = spec.depth_chunks
+    starts = list(range(0, max(n - overlap, 1), length - overlap))
+    chunks = []
+    for k, s in enumerate(starts):
+        e = min(s + length, n)
+        a = 1.0 if k == 0 else float(np.exp(rng.normal(0, spec.chunk_scale_std)))
+        b = 0.0 if k == 0 else float(rng.normal(0, spec.chunk_offset_std))
+        d = out / "depth" / f"chunk_{k:03d}"
+        d.mkdir(exist_ok=True)
+        for i in range(s, e):
+            png(d / f"{i:06d}.png", np.where(depth[i] > 0, a * noise(depth[i]) + b, 0.0))
+        chunks.append({"start": s, "stop": e, "dir": d.name, "scale": a, "offset": b})
+    (out / "depth" / "chunks.json").write_text(json.dumps({"chunks": chunks}, indent=1))
+
+
+def _write_obj(path: Path, vertices: np.ndarray, faces: np.ndarray) -> None:
+    lines = [f"v {x:.6f} {y:.6f} {z:.6f}" for x, y, z in vertices]
+    lines += [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in faces]
+    path.write_text("\n".join(lines) + "\n")
