@@ -84,8 +84,9 @@ class Demo:
             for i in range(start, stop):
                 ok, img = cap.read()
                 if not ok:
-                    raise DemoError(f"{self.video}: the video ends or breaks at frame {i} "
-                                    f"of {self.num_frames}")  # fmt: skip
+                    raise DemoError(
+                        f"{self.video}: the video ends or breaks at frame {i} of {self.num_frames}"
+                    )
                 yield cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
         finally:
             cap.release()
@@ -123,8 +124,10 @@ class Demo:
             files = _images(meta.parent / c["dir"])
             d = _read_depth_pngs(files)
             if len(d) != c["stop"] - c["start"] or c["stop"] > self.num_frames:
-                raise DemoError(f"{meta}: chunk {c['dir']} has {len(d)} frames, expected "
-                                f"{c['stop'] - c['start']} within {self.num_frames}")  # fmt: skip
+                raise DemoError(
+                    f"{meta}: chunk {c['dir']} has {len(d)} frames, expected "
+                    f"{c['stop'] - c['start']} within {self.num_frames}"
+                )
             out.append((int(c["start"]), self._check_frames(d, c["dir"], image=True, n=len(d))))
         return out
 
@@ -144,11 +147,15 @@ class Demo:
             ms.append(m > 0)
         arr = np.stack(ms)
         if len(arr) not in (1, self.num_frames):
-            raise DemoError(f"{self.sidecars[kind]}: {len(arr)} masks for {self.num_frames} "
-                            "frames (give one per frame, or only the first)")  # fmt: skip
+            raise DemoError(
+                f"{self.sidecars[kind]}: {len(arr)} masks for {self.num_frames} "
+                "frames (give one per frame, or only the first)"
+            )
         if arr.shape[1:] != (self.height, self.width):
-            raise DemoError(f"{self.sidecars[kind]}: masks are {arr.shape[1:]}, frames are "
-                            f"{(self.height, self.width)}")  # fmt: skip
+            raise DemoError(
+                f"{self.sidecars[kind]}: masks are {arr.shape[1:]}, frames are "
+                f"{(self.height, self.width)}"
+            )
         return arr
 
     def mesh(self) -> tuple[np.ndarray, np.ndarray] | None:
@@ -196,8 +203,10 @@ class Demo:
         if len(a) != n:
             raise DemoError(f"{self.path / what}: {len(a)} frames, the video has {n}")
         if image and a.shape[1:3] != (self.height, self.width):
-            raise DemoError(f"{self.path / what}: images are {a.shape[1:3]}, frames are "
-                            f"{(self.height, self.width)}")  # fmt: skip
+            raise DemoError(
+                f"{self.path / what}: images are {a.shape[1:3]}, frames are "
+                f"{(self.height, self.width)}"
+            )
         return a
 
 

@@ -39,15 +39,40 @@ _HIP = np.array([0.0, 0.09, 0.0])
 
 # 21-keypoint hand (MediaPipe/MANO order) of a right hand in its wrist frame, fingers along
 # +x, palm facing -z, thumb towards +y: MCP bases and phalanx lengths (metres).
-_MCP = np.array([[0.085, 0.025, 0.0], [0.090, 0.004, 0.0], [0.085, -0.015, 0.0],
-                 [0.076, -0.032, 0.0]])  # fmt: skip
-_PHALANX = np.array([[0.040, 0.024, 0.020], [0.045, 0.027, 0.021], [0.042, 0.025, 0.021],
-                     [0.033, 0.019, 0.018]])  # fmt: skip
-_THUMB = np.array([[0.025, 0.022, -0.010], [0.048, 0.042, -0.016], [0.070, 0.056, -0.020],
-                   [0.090, 0.066, -0.024]])  # fmt: skip
-_BONES = [(0, 1), (1, 2), (2, 3), (3, 4), (0, 5), (5, 6), (6, 7), (7, 8), (0, 9), (9, 10),
-          (10, 11), (11, 12), (0, 13), (13, 14), (14, 15), (15, 16), (0, 17), (17, 18),
-          (18, 19), (19, 20), (5, 9), (9, 13), (13, 17)]  # fmt: skip
+_MCP = np.array(
+    [[0.085, 0.025, 0.0], [0.090, 0.004, 0.0], [0.085, -0.015, 0.0], [0.076, -0.032, 0.0]]
+)
+_PHALANX = np.array(
+    [[0.040, 0.024, 0.020], [0.045, 0.027, 0.021], [0.042, 0.025, 0.021], [0.033, 0.019, 0.018]]
+)
+_THUMB = np.array(
+    [[0.025, 0.022, -0.010], [0.048, 0.042, -0.016], [0.070, 0.056, -0.020], [0.090, 0.066, -0.024]]
+)
+_BONES = [
+    (0, 1),
+    (1, 2),
+    (2, 3),
+    (3, 4),
+    (0, 5),
+    (5, 6),
+    (6, 7),
+    (7, 8),
+    (0, 9),
+    (9, 10),
+    (10, 11),
+    (11, 12),
+    (0, 13),
+    (13, 14),
+    (14, 15),
+    (15, 16),
+    (0, 17),
+    (17, 18),
+    (18, 19),
+    (19, 20),
+    (5, 9),
+    (9, 13),
+    (13, 17),
+]
 
 
 def hand_template(curl: float = 0.0, side: str = "right") -> np.ndarray:
@@ -135,8 +160,16 @@ class SynthSpec:
             data = json.loads(Path(path).read_text())
         except (OSError, ValueError) as exc:
             raise InvalidInputError(f"{path}: not a readable JSON spec ({exc})") from exc
-        for k in ("size", "object_xy", "move", "image_size", "camera_position",
-                  "camera_target", "pose_jitter", "depth_chunks"):  # fmt: skip
+        for k in (
+            "size",
+            "object_xy",
+            "move",
+            "image_size",
+            "camera_position",
+            "camera_target",
+            "pose_jitter",
+            "depth_chunks",
+        ):
             if isinstance(data.get(k), list):
                 data[k] = tuple(data[k])
         try:
@@ -246,10 +279,12 @@ def _hand_mesh(kp_cam: np.ndarray, radius: float = 0.009):
         verts.append(np.vstack([a2 + ring, b2 + ring, a2[None], b2[None]]))
         for i in range(n_side):
             j = (i + 1) % n_side
-            faces += [[start + i, start + j, start + n_side + i],
-                      [start + j, start + n_side + j, start + n_side + i],
-                      [start + 2 * n_side, start + j, start + i],
-                      [start + 2 * n_side + 1, start + n_side + i, start + n_side + j]]  # fmt: skip
+            faces += [
+                [start + i, start + j, start + n_side + i],
+                [start + j, start + n_side + j, start + n_side + i],
+                [start + 2 * n_side, start + j, start + i],
+                [start + 2 * n_side + 1, start + n_side + i, start + n_side + j],
+            ]
     return np.vstack(verts), np.array(faces, np.int64)
 
 
@@ -396,11 +431,21 @@ def generate(spec: SynthSpec, out_dir: str | os.PathLike, seed: int = 0) -> Path
     )
     _write_obj(out / "object.obj", vertices, faces)
     np.savez(
-        out / "truth.npz", hands_sim=hands_sim, hands_cam=hands_cam, T_cam_obj=T_cam_obj,
-        T_sim_obj=poses, T_sim_cam=T_sim_cam, K=K, vertices=vertices, faces=faces,
-        table_height=spec.table_height, hips_sim=hips_sim, pelvis_sim=HUMAN_PELVIS,
-        masks=np.packbits(truth_masks, axis=-1), depth=depth_true.astype(np.float32),
-    )  # fmt: skip
+        out / "truth.npz",
+        hands_sim=hands_sim,
+        hands_cam=hands_cam,
+        T_cam_obj=T_cam_obj,
+        T_sim_obj=poses,
+        T_sim_cam=T_sim_cam,
+        K=K,
+        vertices=vertices,
+        faces=faces,
+        table_height=spec.table_height,
+        hips_sim=hips_sim,
+        pelvis_sim=HUMAN_PELVIS,
+        masks=np.packbits(truth_masks, axis=-1),
+        depth=depth_true.astype(np.float32),
+    )
     spec_dict = asdict(spec)
     spec_dict["seed"] = seed
     (out / "spec.json").write_text(json.dumps(spec_dict, indent=1))

@@ -1,0 +1,99 @@
+"""The ``dexman`` command line: ``dexman synth``, ``dexman perceive``.
+
+Errors the user can act on (bad paths, unreadable demos, bad specs) print one line naming the
+file and exit with status 2; nothing is left half-written.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from dexman.errors import DexmanError
+
+PRESETS = {
+    "box": dict(name="box_lift"),
+    "cylinder": dict(name="cylinder_lift", object="cylinder", size=(0.06, 0.06, 0.10)),
+    "two_hands": dict(
+        name="two_hand_lift", hands=2, size=(0.08, 0.26, 0.08), object_xy=(0.33, 0.0)
+    ),
+}
+
+
+def _synth(args) -> int:
+    from dexman.sources import synthetic
+
+    if args.spec in PRESETS:
+        spec = synthetic.SynthSpec(**PRESETS[args.spec])
+    else:
+        spec = synthetic.SynthSpec.from_json(args.spec)
+    if args.frames:
+        spec.frames = args.frames
+        spec.__post_init__()
+    out = synthetic.generate(spec, args.out, seed=args.seed)
+    print(f"wrote {spec.frames} frames of {spec.name!r} to {out}")
+    return 0
+
+
+def _perceive(args) -> int:
+    from dexman import perception
+    from dexman.sources import load_demo
+
+    t0 = time.perf_counter()
+    demo = load_demo(args.demo)
+    cfg = perception.PerceptionConfig(method=args.method)
+    track = perception.perceive(demo, cfg, log=lambda m: print(f"  {m}"))
+    out = Path(args.out)
+    track.save(out)
+    report = {
+        "demo": str(demo.path),
+        "frames": track.num_frames,
+        "fps": track.fps,
+        "hands_detected": float(track.hand_valid.any(axis=1).mean()),
+        "pose_valid": float(track.pose_valid.mean()),
+        "mean_confidence": float(np.mean(track.confidence)),
+        "object_scale": track.scale,
+        "table_height": track.table_height,
+        "notes": track.notes,
+        "timings_s": track.timings,
+        "seconds": time.perf_counter() - t0,
+    }
+    (out / "report.json").write_text(json.dumps(report, indent=2))
+    print(
+        f"{demo.name}: {track.num_frames} frames, hands in {report['hands_detected']:.0%}, "
+        f"object pose valid in {report['pose_valid']:.0%} -> {out}"
+    )
+    for n in track.notes:
+        print(f"  note: {n}")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="dexman", description=__doc__.splitlines()[0])
+    sub = ap.add_subparsers(dest="command", required=True)
+    s = sub.add_parser("synth", help="write a synthetic demo with ground truth")
+    s.add_argument("spec", help=f"a preset ({', '.join(PRESETS)}) or a JSON spec file")
+    s.add_argument("--out", required=True)
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--frames", type=int, default=None)
+    s.set_defaults(run=_synth)
+    p = sub.add_parser("perceive", help="hand and object tracks of a demo")
+    p.add_argument("demo", help="a demo folder, a video file or a mocap .npz")
+    p.add_argument("--out", required=True)
+    p.add_argument("--method", default="ours", choices=["ours", "tracks", "refine"])
+    p.set_defaults(run=_perceive)
+    args = ap.parse_args(argv)
+    try:
+        return args.run(args)
+    except DexmanError as exc:
+        print(f"dexman {args.command}: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
