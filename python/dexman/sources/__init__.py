@@ -144,6 +144,10 @@ class Demo:
             m = cv2.imread(str(f), cv2.IMREAD_GRAYSCALE)
             if m is None:
                 raise DemoError(f"{f}: unreadable mask")
+            if m.shape != (self.height, self.width):
+                raise DemoError(
+                    f"{f}: the mask is {m.shape}, frames are {(self.height, self.width)}"
+                )
             ms.append(m > 0)
         arr = np.stack(ms)
         if len(arr) not in (1, self.num_frames):
@@ -257,6 +261,8 @@ def _read_depth_pngs(files: list[Path]) -> np.ndarray:
         d = cv2.imread(str(f), cv2.IMREAD_UNCHANGED)
         if d is None or d.ndim != 2:
             raise DemoError(f"{f}: not a single-channel depth image")
+        if out and d.shape != out[0].shape:
+            raise DemoError(f"{f}: the depth image is {d.shape}, the first is {out[0].shape}")
         out.append(d.astype(np.float64) / 1000.0)
     return np.stack(out)
 
