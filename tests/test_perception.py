@@ -246,3 +246,26 @@ def test_mediapipe_finds_the_hand_in_the_real_clip():
     # A hand is about 15-25 cm from wrist to middle fingertip.
     length = np.linalg.norm(pts[:, 12] - pts[:, 0], axis=-1)
     assert 0.08 < np.median(length) < 0.3
+
+
+def test_a_first_frame_box_and_no_body_sidecar_still_perceive(demos, tmp_path):
+    p = tmp_path / "boxed"
+    shutil.copytree(demos["first_mask"], p)
+    m = cv2.imread(str(p / "masks" / "000000.png"), cv2.IMREAD_GRAYSCALE) > 0
+    ys, xs = np.nonzero(m)
+    box = [int(xs.min()) - 3, int(ys.min()) - 3, int(xs.max()) + 4, int(ys.max()) + 4]
+    (p / "box.json").write_text(json.dumps({"box": box}))
+    shutil.rmtree(p / "masks")
+    (p / "body.npz").unlink()
+    tr = perception.perceive(load_demo(p))
+    assert any("box.json" in n for n in tr.notes)
+    assert any("no hips" in n for n in tr.notes) and any("no pelvis" in n for n in tr.notes)
+    t = truth(p)
+    err = geom.add_s(tr.T_cam_obj, t["T_cam_obj"], t["vertices"], align=False)
+    assert geom.auc(err, 0.10) > 0.8
+    # Gravity is still found; the object lands at the default workspace point on a 0.75 m table.
+    assert tr.table_height == pytest.approx(0.75, abs=1e-6)
+    assert np.allclose(tr.object_poses[0, :2, 3], [0.33, -0.15], atol=0.02)
+    (p / "box.json").write_text(json.dumps({"box": [0, 0, 999, 5]}))
+    with pytest.raises(DemoError, match=r"box\.json"):
+        perception.perceive(load_demo(p))

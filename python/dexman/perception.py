@@ -255,6 +255,44 @@ def detect_hands(frames, K: np.ndarray, *, mirrored: bool = False) -> tuple[np.n
     return np.array(out), np.array(valid)
 
 
+def detect_body(frames, K: np.ndarray, max_frames: int = 15):
+    """Hips and pelvis in the camera frame from MediaPipe Pose (its bundled full model) over
+    the first ``max_frames`` frames where a person is found: ``(hips (2, 3) left/right,
+    pelvis (3,))``, or ``None`` when no person (or no MediaPipe) is there.
+
+    The world landmarks are metric and centred on the hips; PnP against the image landmarks
+    places them in the camera frame, as for the hands."""
+    try:
+        import mediapipe as mp
+    except ImportError:
+        return None
+    import cv2
+
+    found = []
+    with mp.solutions.pose.Pose(static_image_mode=True, model_complexity=1) as pose:
+        for img in frames:
+            res = pose.process(np.ascontiguousarray(img))
+            if res.pose_landmarks is None or res.pose_world_landmarks is None:
+                continue
+            h, w = img.shape[:2]
+            uv = np.array([[p.x * w, p.y * h] for p in res.pose_landmarks.landmark])
+            X = np.array([[p.x, p.y, p.z] for p in res.pose_world_landmarks.landmark])
+            vis = np.array([p.visibility for p in res.pose_landmarks.landmark]) > 0.5
+            if vis.sum() < 6:
+                continue
+            ok, rvec, tvec = cv2.solvePnP(X[vis], uv[vis], K, None, flags=cv2.SOLVEPNP_SQPNP)
+            if not ok or tvec[2, 0] <= 0:
+                continue
+            R, _ = cv2.Rodrigues(rvec)
+            found.append(X[[23, 24]] @ R.T + tvec[:, 0])
+            if len(found) >= max_frames:
+                break
+    if not found:
+        return None
+    hips = np.median(np.array(found), axis=0)
+    return hips, hips.mean(axis=0)
+
+
 # ------------------------------------------------------------------------------ depth
 
 
@@ -322,6 +360,18 @@ def hand_depth_scale(hands, valid, depth, hand_masks, K, max_frames: int = 15) -
 
 
 # ------------------------------------------------------------------------------ masks
+
+
+def box_mask(rgb: np.ndarray, box: tuple[int, int, int, int]) -> np.ndarray:
+    """The object's mask ``(H, W)`` inside a pixel box ``(x0, y0, x1, y1)``, by GrabCut."""
+    import cv2
+
+    x0, y0, x1, y1 = box
+    gc = np.zeros(rgb.shape[:2], np.uint8)
+    bgd, fgd = np.zeros((1, 65)), np.zeros((1, 65))
+    bgr = np.ascontiguousarray(rgb[..., ::-1])
+    cv2.grabCut(bgr, gc, (x0, y0, x1 - x0, y1 - y0), bgd, fgd, 5, cv2.GC_INIT_WITH_RECT)
+    return (gc == cv2.GC_FGD) | (gc == cv2.GC_PR_FGD)
 
 
 def propagate_mask(
@@ -639,8 +689,13 @@ def perceive(
     # Masks.
     t0 = time.perf_counter()
     masks = demo.masks()
+    if masks is None and demo.first_box() is not None:
+        masks = box_mask(frames[0], demo.first_box())[None]
+        notes.append("masks: the first from box.json by GrabCut")
     if masks is None:
-        raise DemoError(f"{demo.path}: no object mask (masks/ with at least the first frame)")
+        raise DemoError(
+            f"{demo.path}: no object mask (masks/ with at least the first frame, or box.json)"
+        )
     if len(masks) == 1:
         masks = propagate_mask(gray, masks[0], frames)
         notes.append("masks: propagated from the first frame")
@@ -709,6 +764,11 @@ def perceive(
     hips = pelvis = None
     if body is not None:
         hips, pelvis = np.nanmedian(body[0], axis=0), np.nanmedian(body[1], axis=0)
+    else:
+        found = detect_body(frames, demo.K)
+        if found is not None:
+            hips, pelvis = found
+            notes.append("hips and pelvis: MediaPipe Pose")
     centre = (T_cam_obj[0] @ np.r_[vertices.mean(axis=0) * scale, 1.0])[:3]
     T_sim_cam, table_height = align_scene(table_pts, hips, pelvis, centre, cfg, notes)
     timings["scene"] = time.perf_counter() - t0

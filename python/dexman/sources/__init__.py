@@ -8,7 +8,8 @@ name order), and optionally:
 * ``depth/`` — 16-bit PNGs in millimetres, one per frame, or overlapping chunks
   ``depth/chunk_KKK/`` listed in ``depth/chunks.json``; or ``depth.npz`` (``depth (T,H,W)`` m);
 * ``masks/`` — object masks (PNG, non-zero = object), every frame or only the first;
-  ``hand_masks/`` likewise for the hands;
+  ``hand_masks/`` likewise for the hands; or ``box.json`` — ``{"box": [x0, y0, x1, y1]}``,
+  the object's pixel box in the first frame;
 * ``object.obj`` (or .ply/.stl/.glb) — the object mesh, metres, object frame;
 * ``hands.npz`` — ``keypoints (T, 2, 21, 3)`` camera frame, metres, hands (left, right),
   MediaPipe order, and ``valid (T, 2)``;
@@ -161,6 +162,21 @@ class Demo:
                 f"{(self.height, self.width)}"
             )
         return arr
+
+    def first_box(self) -> tuple[int, int, int, int] | None:
+        """The object's box ``(x0, y0, x1, y1)`` pixels in the first frame, else ``None``."""
+        if "box.json" not in self.sidecars:
+            return None
+        p = self.sidecars["box.json"]
+        try:
+            x0, y0, x1, y1 = (round(float(v)) for v in json.loads(p.read_text())["box"])
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            raise DemoError(f'{p}: needs {{"box": [x0, y0, x1, y1]}} ({exc})') from exc
+        if not (0 <= x0 < x1 <= self.width and 0 <= y0 < y1 <= self.height):
+            raise DemoError(
+                f"{p}: box {[x0, y0, x1, y1]} is not inside the {self.width}×{self.height} frame"
+            )
+        return x0, y0, x1, y1
 
     def mesh(self) -> tuple[np.ndarray, np.ndarray] | None:
         """The object mesh ``(vertices (V, 3), faces (F, 3))``, else ``None``."""
@@ -357,7 +373,7 @@ def load_demo(path: str | Path) -> Demo | MocapDemo:
     K, given, fps_json = _intrinsics(intr if intr.exists() else None, h, w)
     fps = float(fps_json or fps)
     sidecars: dict[str, Path] = {}
-    for name in ("hands.npz", "poses.npz", "body.npz", "depth.npz"):
+    for name in ("hands.npz", "poses.npz", "body.npz", "depth.npz", "box.json"):
         if (p / name).is_file():
             sidecars[name] = p / name
     for name in ("depth", "masks", "hand_masks"):
