@@ -169,13 +169,27 @@ def test_retarget_rescales_a_larger_human_hand(g1, nets):
     np.testing.assert_allclose(ref.q, small.q, atol=1e-6)
 
 
+def test_a_hand_never_seen_holds_the_neutral_pose(g1, nets):
+    hands, _ = synthetic_human(g1, T=5)
+    one = hands.copy()
+    one[:, 1] = np.nan
+    ref = retarget(one, fps=30, robot=g1, neural_ik=nets, smoothing=0)
+    assert ref.detected[:, 0].all() and not ref.detected[:, 1].any()
+    idle = np.r_[g1.arm_joints("right"), g1.finger_joints("right")]
+    np.testing.assert_allclose(ref.q[:, idle], np.broadcast_to(g1.neutral()[idle], (5, len(idle))),
+                               atol=1e-6)  # fmt: skip
+    both = retarget(hands, fps=30, robot=g1, neural_ik=nets, smoothing=0)
+    left = g1.arm_joints("left")
+    np.testing.assert_allclose(ref.q[:, left], both.q[:, left], atol=1e-6)
+
+
 def test_retarget_rejects_bad_tracks(g1, nets, tmp_path):
     hands, _ = synthetic_human(g1, T=5)
     with pytest.raises(InvalidInputError, match="shape"):
         retarget(hands[:, :1], robot=g1, neural_ik=nets)
     gone = hands.copy()
-    gone[:, 1] = np.nan
-    with pytest.raises(InvalidInputError, match="never detected"):
+    gone[:] = np.nan
+    with pytest.raises(InvalidInputError, match="no hand"):
         retarget(gone, robot=g1, neural_ik=nets)
     inf = hands.copy()
     inf[0, 0, 0, 0] = np.inf

@@ -1,4 +1,4 @@
-"""The ``dexman`` command line: ``dexman synth``, ``dexman perceive``.
+"""The ``dexman`` command line: ``synth``, ``perceive``, ``train``, ``evaluate``.
 
 Errors the user can act on (bad paths, unreadable demos, bad specs) print one line naming the
 file and exit with status 2; nothing is left half-written.
@@ -73,6 +73,57 @@ def _perceive(args) -> int:
     return 0
 
 
+def _load_track(src: Path):
+    from dexman import perception
+    from dexman.sources import load_demo
+
+    if (src / "track.json").exists():
+        return perception.HandObjectTrack.load(src)
+    print(f"perceiving {src} ...")
+    return perception.perceive(load_demo(src), log=lambda m: print(f"  {m}"))
+
+
+def _train(args) -> int:
+    import dataclasses
+
+    from dexman import pipeline
+    from dexman.rl import runs as rl_train
+
+    src, out = Path(args.source), Path(args.out)
+    base = rl_train.PRESETS[args.preset]
+    if args.config:
+        try:
+            base = rl_train.TrainConfig.from_dict(json.loads(Path(args.config).read_text()))
+        except (OSError, ValueError) as exc:
+            raise DexmanError(f"{args.config}: not a readable JSON config ({exc})") from exc
+    changes = {
+        k: v
+        for k, v in (("num_envs", args.num_envs), ("updates", args.updates), ("seed", args.seed))
+        if v is not None
+    }
+    cfg = dataclasses.replace(base, **changes)
+    if args.contact:
+        rewards = dataclasses.replace(cfg.task.rewards, contact=args.contact)
+        cfg = dataclasses.replace(cfg, task=dataclasses.replace(cfg.task, rewards=rewards))
+    resuming = not args.no_resume and (out / "checkpoint.pt").exists()
+    data = None if resuming else pipeline.task_data(_load_track(src))
+    last = rl_train.train(data, out, cfg, resume=not args.no_resume)
+    print(f"trained {last.get('update')} updates -> {out} (log.jsonl, curve.png, checkpoint.pt)")
+    return 0
+
+
+def _evaluate(args) -> int:
+    from dexman.rl import runs as rl_train
+
+    res = rl_train.evaluate(args.run_dir, args.rollouts, seed=args.seed)
+    if args.json:
+        print(json.dumps(res, indent=2))
+    else:
+        for k, v in res.items():
+            print(f"{k:24s} {v}")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="dexman", description=__doc__.splitlines()[0])
     sub = ap.add_subparsers(dest="command", required=True)
@@ -87,6 +138,23 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", required=True)
     p.add_argument("--method", default="ours", choices=["ours", "tracks", "refine"])
     p.set_defaults(run=_perceive)
+    t = sub.add_parser("train", help="train a residual policy for a demo")
+    t.add_argument("source", help="a demo, a perception output folder, or a run to resume")
+    t.add_argument("--out", required=True, help="the run folder")
+    t.add_argument("--config", help="a JSON TrainConfig")
+    t.add_argument("--preset", default="default", choices=["default", "paper"])
+    t.add_argument("--num-envs", type=int)
+    t.add_argument("--updates", type=int)
+    t.add_argument("--seed", type=int)
+    t.add_argument("--contact", choices=["dexman", "none", "maniptrans", "dexmachina"])
+    t.add_argument("--no-resume", action="store_true")
+    t.set_defaults(run=_train)
+    e = sub.add_parser("evaluate", help="success rate of a trained run and of the replay")
+    e.add_argument("run_dir", metavar="RUN")
+    e.add_argument("--rollouts", type=int, default=10)
+    e.add_argument("--seed", type=int, default=0)
+    e.add_argument("--json", action="store_true")
+    e.set_defaults(run=_evaluate)
     args = ap.parse_args(argv)
     try:
         return args.run(args)

@@ -111,16 +111,37 @@ class Reference:
         )
 
 
+def _neutral_human_hand(r: robot_mod.Robot, side: str) -> np.ndarray:
+    """``(21, 3)`` keypoints at the robot hand's neutral wrist, MCPs and tips (the other joints
+    between them), so the construction of the wrist frame applies to it."""
+    q = r.neutral()
+    h = r.hands.index(side)
+    w = r.wrist_poses(q)[h, :3, 3]
+    k = r.keypoints(q).positions[h]
+    out = np.repeat(w[None], 21, axis=0)
+    out[list(TIPS)] = k[:5]
+    for mcp, name in ((INDEX_MCP, "index_mcp"), (MIDDLE_MCP, "middle_mcp"), (RING_MCP, "ring_mcp"),
+                      (17, "little_mcp")):  # fmt: skip
+        out[mcp] = k[robot_mod.KEYPOINTS.index(name)]
+    for f, mcp in enumerate((INDEX_MCP, MIDDLE_MCP, RING_MCP, 17)):
+        tip = TIPS[f + 1]
+        for i, a in enumerate((1 / 3, 2 / 3), start=1):
+            out[mcp + i] = out[mcp] + a * (out[tip] - out[mcp])
+    out[1:4] = w + np.linspace(0.25, 0.75, 3)[:, None] * (out[4] - w)
+    return out
+
+
 def _fill_gaps(kp: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Linear interpolation over frames where a hand is NaN; ``(filled, detected (T, H))``."""
+    """Linear interpolation over frames where a hand is NaN; ``(filled, detected (T, H))``.
+    A hand never detected stays NaN (it is idle); no hand at all is an error."""
     detected = np.isfinite(kp).all(axis=(2, 3))
+    if not detected.any():
+        raise InvalidInputError("hands: no hand is detected in any frame (all NaN)")
     out = kp.copy()
     t = np.arange(len(kp))
     for h in range(kp.shape[1]):
         ok = detected[:, h]
-        if not ok.any():
-            raise InvalidInputError(f"hands: hand {h} is never detected (all NaN)")
-        if ok.all():
+        if ok.all() or not ok.any():
             continue
         flat = kp[ok, h].reshape(ok.sum(), -1)
         out[:, h] = np.stack(
@@ -198,13 +219,18 @@ def retarget(
     if r.hands != robot_mod.HANDS:
         raise InvalidInputError(f"robot: needs both hands {robot_mod.HANDS}, has {r.hands}")
     kp, detected = _fill_gaps(kp)
+    idle = ~detected.any(axis=0)
     sides = r.hands
+    q_neutral = r.neutral()
+    wrist0 = r.wrist_poses(q_neutral)
+    # An idle hand (never seen: a one-hand demo) holds the robot's neutral pose; it is given a
+    # stand-in hand of the right size so that the steps below run unchanged.
+    for h in np.flatnonzero(idle):
+        kp[:, h] = _neutral_human_hand(r, sides[h])
     targets = human_wrist_frames(kp, sides)
 
     # The wrist frame the keypoint construction gives on the robot itself, relative to its
     # wrist site: a fixed rotation to take off the human frames.
-    q_neutral = r.neutral()
-    wrist0 = r.wrist_poses(q_neutral)
     kp0 = r.keypoints(q_neutral).positions
     own = np.repeat(wrist0[:, None, :3, 3], 21, axis=1)
     for name, idx in (("index_mcp", INDEX_MCP), ("middle_mcp", MIDDLE_MCP),
@@ -212,6 +238,7 @@ def retarget(
         own[:, idx] = kp0[:, robot_mod.KEYPOINTS.index(name)]
     offset = np.linalg.inv(wrist0) @ human_wrist_frames(own[None], sides)[0]  # (H, 4, 4)
     targets = targets @ np.linalg.inv(offset)[None]
+    targets[:, idle] = wrist0[idle]
 
     # Fingers: human tips in the wrist frame, rescaled, through the neural IK.
     mcp0 = kp0[:, robot_mod.KEYPOINTS.index("middle_mcp")]
@@ -228,7 +255,8 @@ def retarget(
     nets = neural_ik or {s: NeuralIK.load_or_train(r, s, neural_ik_config, log=log) for s in sides}
     q = np.tile(q_neutral, (len(kp), 1))
     for h, s in enumerate(sides):
-        q[:, nets[s].joints] = nets[s](tips_local[:, h])
+        if not idle[h]:
+            q[:, nets[s].joints] = nets[s](tips_local[:, h])
 
     # Arms: IK along the trajectory; failed frames of an arm are bridged from its good ones.
     ik = r.ik(targets, q[0], trajectory=True)

@@ -1,0 +1,138 @@
+"""Reward terms (DexMan §3.4, Tab. 7) as pure batched torch functions returning unscaled terms;
+the weights live in :class:`RewardConfig` and the task sums and logs them as ``reward/<term>``.
+
+Shapes: ``N`` environments, ``H`` hands, ``K = 9`` keypoints per hand (``dexman.robot.KEYPOINTS``:
+five fingertips, four MCP palm points), ``O`` objects. World (simulator) frame, metres.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from dexman.errors import InvalidInputError
+
+CONTACT_TERMS = ("dexman", "none", "maniptrans", "dexmachina")
+
+
+@dataclass(frozen=True)
+class RewardConfig:
+    """Reward weights (Tab. 7) and the ablation switches."""
+
+    contact: str = "dexman"
+    """``"dexman"`` (Eq. 1), ``"none"``, ``"maniptrans"`` (keypoints to the nearest object
+    surface point) or ``"dexmachina"`` (keypoints to the prior's contact points fixed in the
+    world at the reference object pose)."""
+    task: bool = True
+    """Include the object-following term (Eq. 2)."""
+    imitation: bool = True
+    w_tip: float = 0.5
+    w_palm: float = 2.0
+    gamma: float = 1.0
+    lambda_c: float = 400.0
+    w_c1: float = 1.0
+    w_c2: float = 1.0
+    w_obj_pos: float = 5.0
+    w_obj_rot: float = 1.0
+    lambda_obj_pos: float = 80.0
+    lambda_obj_rot: float = 3.0
+    w_o1: float = 0.1
+    w_o2: float = 4.0
+    w_imit_pos: float = 0.5
+    w_imit_rot: float = 0.5
+    w_imit_jnt: float = 0.5
+    lambda_imit_pos: float = 2.0
+    lambda_imit_rot: float = 20.0
+    lambda_imit_jnt: float = 20.0
+    lift_height: float = 0.01
+    """An object is lifted when it is this far above its start height, metres."""
+
+    def __post_init__(self) -> None:
+        if self.contact not in CONTACT_TERMS:
+            raise InvalidInputError(f"contact: one of {CONTACT_TERMS}, got {self.contact!r}")
+        for k, v in self.__dict__.items():
+            if isinstance(v, float) and not (v >= 0 and v < float("inf")):
+                raise InvalidInputError(f"{k}: must be finite and >= 0, got {v}")
+
+    def keypoint_weights(self, device=None) -> torch.Tensor:
+        """``(9,)`` ``w_c^j``: fingertips then palm keypoints."""
+        return torch.tensor([self.w_tip] * 5 + [self.w_palm] * 4, device=device)
+
+
+def lifted(obj_pos: torch.Tensor, start_z: torch.Tensor, height: float) -> torch.Tensor:
+    """``(N, O)`` float indicator: object ``o`` is ``height`` above its start."""
+    return (obj_pos[..., 2] > start_z + height).float()
+
+
+def contact_attraction(
+    kp: torch.Tensor,
+    normals: torch.Tensor,
+    vertices: torch.Tensor,
+    prior: torch.Tensor,
+    weights: torch.Tensor,
+    gamma: float,
+    lam: float,
+) -> torch.Tensor:
+    """Eq. 1 without the lift factor, per object: ``(N, O)``.
+
+    Args:
+        kp, normals: ``(N, H, K, 3)`` robot keypoints and outward normals.
+        vertices: ``(N, H, K, O, 3)`` the prior's object vertices, world frame (moved with the
+            current object pose).
+        prior: ``(N, H, K, O)`` bool, the pair is in ``P(t)``.
+        weights: ``(K,)`` ``w_c^j``.
+    """
+    d = vertices - kp[..., None, :]
+    dist2 = (d * d).sum(-1)
+    dhat = d / dist2.clamp_min(1e-12).sqrt()[..., None]
+    align = (normals[..., None, :] * dhat).sum(-1)
+    term = weights[None, None, :, None] * (1 + gamma * align) * torch.exp(-lam * dist2)
+    return (term * prior).sum(dim=(1, 2))
+
+
+def nearest_surface(
+    kp: torch.Tensor, surface: torch.Tensor, weights: torch.Tensor, lam: float
+) -> torch.Tensor:
+    """ManipTrans-style proximity ``(N, O)``: each keypoint to the nearest of ``surface
+    (N, O, S, 3)`` points (world frame), ``Σ_j w_j exp(−λ d²)``."""
+    N, H, K, _ = kp.shape
+    flat = kp.reshape(N, 1, H * K, 3)
+    d2 = torch.cdist(flat, surface).square().min(dim=-1).values  # (N, O, H*K)
+    w = weights.repeat(H)
+    return (w * torch.exp(-lam * d2)).sum(-1)
+
+
+def object_following(pos_err: torch.Tensor, rot_err: torch.Tensor, cfg: RewardConfig):
+    """Eq. 2 without the lift factor: ``(N, O)`` from position (m) and rotation (rad) errors."""
+    return cfg.w_obj_pos * torch.exp(-cfg.lambda_obj_pos * pos_err) + cfg.w_obj_rot * torch.exp(
+        -cfg.lambda_obj_rot * rot_err
+    )
+
+
+def imitation(
+    wrist_pos_err: torch.Tensor,
+    wrist_rot_err: torch.Tensor,
+    joint_err: torch.Tensor,
+    cfg: RewardConfig,
+) -> torch.Tensor:
+    """Eq. 3 (with the rotation error in the rotation term, the paper's typo fixed): ``(N,)``.
+
+    The joint term averages over joints where the paper writes a sum: with 44 finger joints a
+    sum would outweigh the object and contact terms many times over.
+
+    Args:
+        wrist_pos_err, wrist_rot_err: ``(N, H)`` metres and radians, averaged over hands.
+        joint_err: ``(N, J)`` absolute finger-joint errors, radians.
+    """
+    return (
+        cfg.w_imit_pos * torch.exp(-cfg.lambda_imit_pos * wrist_pos_err).mean(-1)
+        + cfg.w_imit_rot * torch.exp(-cfg.lambda_imit_rot * wrist_rot_err).mean(-1)
+        + cfg.w_imit_jnt * torch.exp(-cfg.lambda_imit_jnt * joint_err).mean(-1)
+    )
+
+
+def rotation_error(Ra: torch.Tensor, Rb: torch.Tensor) -> torch.Tensor:
+    """Angle (rad) of ``Ra Rbᵀ`` for ``(..., 3, 3)`` rotations."""
+    tr = (Ra * Rb).sum(dim=(-1, -2))
+    return torch.arccos(((tr - 1) / 2).clamp(-1.0, 1.0))

@@ -1,0 +1,274 @@
+"""Training and evaluating a residual policy on a :class:`~dexman.rl.task.TaskData`.
+
+A run directory holds ``config.json``, the task (``reference/``, ``scene/``, ``task.npz``),
+``checkpoint.pt`` (written atomically every ``checkpoint_every`` updates), ``log.jsonl`` (one
+line per update: rewards per term, losses, success rate, env-steps/s, time shares) and
+``curve.png``. Training resumes from the checkpoint when there is one.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import tempfile
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from dexman import sim
+from dexman.errors import InvalidInputError
+from dexman.retarget import Reference
+from dexman.rl.ppo import PPO, PPOConfig
+from dexman.rl.rewards import RewardConfig
+from dexman.rl.task import TaskConfig, TaskData, TrackingTask
+
+__all__ = ["PRESETS", "TrainConfig", "evaluate", "load_task", "save_task", "train"]
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Run settings; RL hyper-parameters in ``ppo``, task settings in ``task``."""
+
+    num_envs: int = 64
+    updates: int = 150
+    seed: int = 0
+    checkpoint_every: int = 10
+    ppo: PPOConfig = field(default_factory=PPOConfig)
+    task: TaskConfig = field(default_factory=TaskConfig)
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.num_envs, int) and 1 <= self.num_envs <= 100_000):
+            raise InvalidInputError(f"num_envs: an integer in [1, 100000], got {self.num_envs!r}")
+        if not (isinstance(self.updates, int) and self.updates >= 1):
+            raise InvalidInputError(f"updates: a positive integer, got {self.updates!r}")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> TrainConfig:
+        d = dict(d)
+        try:
+            task = dict(d.pop("task", {}))
+            rewards = RewardConfig(**task.pop("rewards", {}))
+            ppo = dict(d.pop("ppo", {}))
+            if "hidden" in ppo:
+                ppo["hidden"] = tuple(ppo["hidden"])
+            return cls(ppo=PPOConfig(**ppo), task=TaskConfig(rewards=rewards, **task), **d)
+        except TypeError as exc:
+            raise InvalidInputError(f"config: {exc}") from exc
+
+
+PRESETS = {
+    "default": TrainConfig(),
+    "paper": TrainConfig(num_envs=2048, updates=500),
+}
+
+
+def save_task(data: TaskData, run: Path) -> None:
+    data.reference.save(run / "reference")
+    data.scene.save(run / "scene")
+    with tempfile.NamedTemporaryFile(dir=run, suffix=".npz.tmp", delete=False) as f:
+        np.savez(f, targets=data.targets, human_keypoints=data.human_keypoints)
+    os.replace(f.name, run / "task.npz")
+
+
+def load_task(run: Path) -> TaskData:
+    try:
+        with np.load(run / "task.npz") as z:
+            targets, kp = z["targets"], z["human_keypoints"]
+    except (OSError, KeyError) as exc:
+        raise InvalidInputError(f"{run}: not a training run (no task.npz: {exc})") from exc
+    return TaskData(Reference.load(run / "reference"), sim.Scene.load(run / "scene"), targets, kp)
+
+
+def _saved_config(run: Path) -> TrainConfig:
+    try:
+        return TrainConfig.from_dict(json.loads((run / "config.json").read_text()))
+    except (OSError, ValueError) as exc:
+        raise InvalidInputError(f"{run}: not a training run (config.json: {exc})") from exc
+
+
+def _atomic_torch_save(obj, path: Path) -> None:
+    with tempfile.NamedTemporaryFile(dir=path.parent, suffix=".pt.tmp", delete=False) as f:
+        torch.save(obj, f)
+    os.replace(f.name, path)
+
+
+def _curve(log_path: Path, png: Path) -> None:
+    """A learning curve (mean step reward and success rate per update) drawn with OpenCV."""
+    import cv2
+
+    rows = [json.loads(line) for line in log_path.read_text().splitlines() if line.strip()]
+    if len(rows) < 2:
+        return
+    W, H, pad = 640, 360, 40
+    img = np.full((H, W, 3), 255, np.uint8)
+    x = np.array([r["update"] for r in rows], float)
+    for key, colour in (("reward/total", (200, 80, 0)), ("success_rate", (0, 150, 0))):
+        y = np.array([r.get(key, np.nan) for r in rows], float)
+        if not np.isfinite(y).any():
+            continue
+        lo, hi = np.nanmin(y), np.nanmax(y)
+        hi = hi if hi > lo else lo + 1
+        px = pad + (x - x[0]) / max(x[-1] - x[0], 1) * (W - 2 * pad)
+        py = H - pad - (np.nan_to_num(y, nan=lo) - lo) / (hi - lo) * (H - 2 * pad)
+        pts = np.stack([px, py], 1).astype(np.int32)
+        cv2.polylines(img, [pts], False, colour, 2)
+        cv2.putText(
+            img,
+            f"{key} [{lo:.2f}, {hi:.2f}]",
+            (pad, 20 if "reward" in key else 38),
+            cv2.FONT_HERSHEY_SIMPLEX,
+            0.5,
+            colour,
+            1,
+        )
+    cv2.putText(img, "update", (W // 2 - 30, H - 10), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 1)
+    cv2.imwrite(str(png), img)
+
+
+def train(
+    data: TaskData | None,
+    run_dir: str | os.PathLike,
+    config: TrainConfig | None = None,
+    *,
+    resume: bool = True,
+    log=print,
+) -> dict:
+    """Trains (or resumes) a residual policy; returns the last log line.
+
+    ``data`` may be ``None`` to resume a run from its own saved task.
+    """
+    run = Path(run_dir)
+    run.mkdir(parents=True, exist_ok=True)
+    ckpt = run / "checkpoint.pt"
+    if resume and ckpt.exists():
+        saved = json.loads((run / "config.json").read_text())
+        config = (
+            TrainConfig.from_dict(saved)
+            if config is None
+            else dataclasses.replace(TrainConfig.from_dict(saved), updates=config.updates)
+        )
+        data = load_task(run)
+    elif data is None:
+        raise InvalidInputError(f"{run}: nothing to resume and no task given")
+    else:
+        config = config or TrainConfig()
+        save_task(data, run)
+        (run / "config.json").write_text(json.dumps(config.to_dict(), indent=2))
+        (run / "log.jsonl").unlink(missing_ok=True)
+    task = TrackingTask(data, config.num_envs, config.seed, config.task)
+    ppo = PPO(task, config.ppo, config.seed)
+    if resume and ckpt.exists():
+        ppo.load_state_dict(torch.load(ckpt, weights_only=False))
+        log(f"resumed at update {ppo.updates}")
+    last: dict = {}
+    with open(run / "log.jsonl", "a") as fh:
+        while ppo.updates < config.updates:
+            t0 = time.perf_counter()
+            for k in task.timers:
+                task.timers[k] = 0.0
+            batch, rew, infos = ppo.rollout()
+            t1 = time.perf_counter()
+            stats = ppo.update(batch)
+            t2 = time.perf_counter()
+            succ = [i["episode_success"] for i in infos if "episode_success" in i]
+            steps = config.ppo.horizon * config.num_envs
+            line = {
+                "update": ppo.updates,
+                "env_steps": ppo.updates * steps,
+                "reward/total": float(rew.mean()),
+            }
+            for key in infos[0]:
+                if key.startswith("reward/"):
+                    line[key] = float(np.mean([float(i[key].mean()) for i in infos]))
+            line["success_rate"] = float(torch.cat(succ).float().mean()) if succ else None
+            line["episodes"] = int(sum(len(s) for s in succ))
+            line["env_steps_per_s"] = steps / (t2 - t0)
+            total = t2 - t0
+            line |= {f"time/{k}": v / total for k, v in task.timers.items()}
+            line["time/policy"] = (t2 - t1 + (t1 - t0 - sum(task.timers.values()))) / total
+            line |= stats
+            fh.write(json.dumps(line) + "\n")
+            fh.flush()
+            last = line
+            if ppo.updates % config.checkpoint_every == 0 or ppo.updates == config.updates:
+                _atomic_torch_save(ppo.state_dict(), ckpt)
+                _curve(run / "log.jsonl", run / "curve.png")
+            sr = "-" if line["success_rate"] is None else f"{line['success_rate']:.2f}"
+            log(
+                f"update {ppo.updates}/{config.updates}: reward {line['reward/total']:.3f}, "
+                f"success {sr}, {line['env_steps_per_s']:.0f} steps/s"
+            )
+    return last
+
+
+def _episodes(task: TrackingTask, policy, deterministic: bool) -> dict:
+    obs = task.reset()
+    N = task.num_envs
+    done_at = np.full(N, -1)
+    success = np.zeros(N, bool)
+    pos = np.zeros(N)
+    rot = np.zeros(N)
+    for _ in range(task.max_episode_length):
+        if policy is None:
+            act = torch.zeros(N, task.num_actions)
+        else:
+            act = policy.act(obs, deterministic=deterministic)
+        obs, _, done, info = task.step(act)
+        ids = np.flatnonzero(done.numpy())
+        fresh = ids[done_at[ids] < 0]
+        if len(fresh):
+            order = {int(e): k for k, e in enumerate(ids)}
+            for e in fresh:
+                k = order[int(e)]
+                done_at[e] = 1
+                success[e] = bool(info["episode_success"][k])
+                pos[e] = float(info["episode_pos_error"][k])
+                rot[e] = float(info["episode_rot_error"][k])
+        if (done_at > 0).all():
+            break
+    ok = success
+    return {
+        "success_rate": float(ok.mean()),
+        "E_r": float(rot[ok].mean()) if ok.any() else None,
+        "E_t": float(pos[ok].mean()) if ok.any() else None,
+        "rollouts": int(N),
+    }
+
+
+def evaluate(
+    run_dir: str | os.PathLike,
+    rollouts: int = 10,
+    *,
+    seed: int = 0,
+    pos_noise: float = 0.005,
+    yaw_noise: float = 0.05,
+) -> dict:
+    """``rollouts`` independent rollouts from frame 0 of the trained policy (stochastic actions;
+    each with its own perturbation of the object's start: ``pos_noise`` m, ``yaw_noise`` rad)
+    and of the retargeted motion replayed with no policy. Success as §4.2; ``E_r`` (rad) and
+    ``E_t`` (m) are mean errors over the successful rollouts."""
+    run = Path(run_dir)
+    config = _saved_config(run)
+    data = load_task(run)
+    tc = dataclasses.replace(config.task, object_pos_noise=pos_noise, object_yaw_noise=yaw_noise)
+    task = TrackingTask(data, rollouts, seed + 1000, tc)
+    ppo = PPO(task, config.ppo, seed)
+    ckpt = run / "checkpoint.pt"
+    if not ckpt.exists():
+        raise InvalidInputError(f"{run}: no checkpoint.pt to evaluate")
+    ppo.load_state_dict(torch.load(ckpt, weights_only=False))
+    torch.manual_seed(seed)
+    policy = _episodes(task, ppo.model, deterministic=False)
+    base = _episodes(TrackingTask(data, rollouts, seed + 1000, tc), None, deterministic=True)
+    return (
+        policy
+        | {f"baseline_{k}": v for k, v in base.items() if k != "rollouts"}
+        | {"updates": ppo.updates}
+    )

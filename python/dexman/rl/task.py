@@ -1,0 +1,334 @@
+"""Tracking a retargeted reference in its scene with residual actions (DexMan §3.4, App. A.5).
+
+The VecEnv contract (shapes for ``N`` environments; torch float32 on the CPU):
+
+* ``num_envs``, ``num_obs``, ``num_actions``, ``max_episode_length`` (control steps).
+* ``reset() -> obs (N, num_obs)``: every environment back to frame 0.
+* ``step(actions (N, num_actions)) -> (obs (N, num_obs), rewards (N,), dones (N,) bool,
+  info)``: actions are clipped to [-1, 1]; environments that finish (the last frame, or the
+  object more than ``terminate_distance`` from its target) are reset and their ``obs`` is the
+  new episode's first. ``info`` holds ``reward/<term>`` (N,) unscaled-by-step means, and for the
+  finished environments ``episode_success`` (bool), ``episode_pos_error`` and
+  ``episode_rot_error`` (means over the episode) and ``episode_length``.
+
+Observations (Tab. 6): joint positions and velocities, the reference's finger joints at the
+next frame, the current and reference wrist poses (position + 6-D rotation per hand), the
+object's pose and its target at the next frame (position + 6-D rotation per object), the
+episode phase ``t / T``.
+
+Actions per hand: ``Δx`` (3), ``Δω`` (3), ``Δθ`` (that hand's finger joints), each scaled and
+**accumulated** over the episode (clipped to ``max_residual_*``). The wrist target is the
+reference wrist pose moved by ``Δx`` and turned by ``exp(Δω)``; arm joints follow by the
+robot's IK (batched, warm-started from the current joints); finger targets are the
+reference's plus ``Δθ``, clipped to the joint limits; all go to the PD servos.
+
+Success (§4.2): every step of the episode within 0.03 m and 0.5 rad of the target object
+pose.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from dexman import geom, sim
+from dexman import robot as robot_mod
+from dexman.errors import InvalidInputError
+from dexman.retarget import Reference
+from dexman.rl import rewards as R
+
+TAU = np.array([0.03] * 5 + [0.05] * 4)
+SUCCESS_POS, SUCCESS_ROT = 0.03, 0.5
+
+
+@dataclass(frozen=True)
+class TaskConfig:
+    """Task settings (App. A.5); lengths in metres, angles in radians, per control step."""
+
+    action_pos: float = 0.005
+    action_rot: float = 0.03
+    action_joint: float = 0.05
+    max_residual_pos: float = 0.08
+    max_residual_rot: float = 0.6
+    max_residual_joint: float = 0.8
+    ik_iterations: int = 10
+    terminate_distance: float = 0.08
+    """End an episode early when the object is this far from its target."""
+    object_pos_noise: float = 0.0
+    """Horizontal start perturbation of the object (std, m) at each reset."""
+    object_yaw_noise: float = 0.0
+    rewards: R.RewardConfig = field(default_factory=R.RewardConfig)
+
+    def __post_init__(self) -> None:
+        for k in ("action_pos", "action_rot", "action_joint", "terminate_distance"):
+            v = getattr(self, k)
+            if not (math.isfinite(v) and v > 0):
+                raise InvalidInputError(f"{k}: must be positive, got {v}")
+
+
+@dataclass
+class TaskData:
+    """What a task tracks: the reference, the scene and the object targets.
+
+    ``targets (T, O, 4, 4)`` are object-to-world poses per reference frame; ``human_keypoints
+    (T, H, 9, 3)`` the human's keypoints (``dexman.robot.HUMAN_KEYPOINT_INDEX``) that the
+    contact priors come from.
+    """
+
+    reference: Reference
+    scene: sim.Scene
+    targets: np.ndarray
+    human_keypoints: np.ndarray
+
+    def __post_init__(self) -> None:
+        T, n_obj = len(self.reference), len(self.scene.objects)
+        if n_obj == 0:
+            raise InvalidInputError("scene: a tracking task needs an object")
+        if self.targets.shape != (T, n_obj, 4, 4):
+            raise InvalidInputError(
+                f"targets: expected ({T}, {n_obj}, 4, 4), got {self.targets.shape}"
+            )
+        if self.human_keypoints.shape[0] != T or self.human_keypoints.shape[2:] != (9, 3):
+            raise InvalidInputError(f"human_keypoints: expected ({T}, H, 9, 3)")
+        if T < 2:
+            raise InvalidInputError("reference: needs at least 2 frames")
+
+
+def _six_d(Rm: torch.Tensor) -> torch.Tensor:
+    """First two columns of rotation matrices, flattened: ``(..., 6)``."""
+    return Rm[..., :, :2].transpose(-1, -2).reshape(*Rm.shape[:-2], 6)
+
+
+def _exp(w: np.ndarray) -> np.ndarray:
+    """Rotation matrices ``(..., 3, 3)`` of rotation vectors ``(..., 3)``."""
+    th = np.linalg.norm(w, axis=-1, keepdims=True)
+    k = w / np.maximum(th, 1e-12)
+    K = np.zeros((*w.shape[:-1], 3, 3))
+    K[..., 0, 1], K[..., 0, 2], K[..., 1, 2] = -k[..., 2], k[..., 1], -k[..., 0]
+    K = K - np.swapaxes(K, -1, -2)
+    s, c = np.sin(th)[..., None], np.cos(th)[..., None]
+    return np.eye(3) + s * K + (1 - c) * K @ K
+
+
+class TrackingTask:
+    """Residual tracking of a :class:`TaskData` over ``num_envs`` simulated worlds (see the
+    module docstring for the contract)."""
+
+    def __init__(
+        self,
+        data: TaskData,
+        num_envs: int = 64,
+        seed: int = 0,
+        config: TaskConfig | None = None,
+        robot=None,
+    ) -> None:
+        self.data = data
+        self.cfg = cfg = config or TaskConfig()
+        self.robot = robot or robot_mod.load(data.scene.robot)
+        ref = data.reference
+        self.num_envs = int(num_envs)
+        self.max_episode_length = len(ref) - 1
+        self.hands = self.robot.hands
+        self.fingers = [self.robot.finger_joints(h) for h in self.hands]
+        self.finger_all = np.concatenate(self.fingers)
+        self.lo, self.hi = self.robot.limits[:, 0], self.robot.limits[:, 1]
+        sim_cfg = sim.SimConfig(
+            object_pos_noise=cfg.object_pos_noise, object_yaw_noise=cfg.object_yaw_noise
+        )
+        self.env = sim.VecEnv(
+            data.scene, self.robot, self.num_envs, seed, q0=ref.q[0], config=sim_cfg
+        )
+        self.base_inv = np.linalg.inv(data.scene.robot_base)
+        self.H = len(self.hands)
+        self.num_actions = sum(6 + len(f) for f in self.fingers)
+        self.O = len(data.scene.objects)
+        self._priors()
+        self.t = np.zeros(self.num_envs, np.int64)
+        self.res_pos = np.zeros((self.num_envs, self.H, 3))
+        self.res_rot = np.zeros((self.num_envs, self.H, 3))
+        self.res_jnt = np.zeros((self.num_envs, len(self.finger_all)))
+        self.ok = np.ones(self.num_envs, bool)
+        self.err_pos = np.zeros(self.num_envs)
+        self.err_rot = np.zeros(self.num_envs)
+        self.timers = {"sim": 0.0, "ik": 0.0, "reward": 0.0}
+        self.state = self.env.reset()
+        self.start_z = torch.tensor(self.state.object_poses[:, :, 2, 3], dtype=torch.float32)
+        self.num_obs = self._obs().shape[1]
+
+    # ------------------------------------------------------------------ contact priors
+
+    def _priors(self) -> None:
+        """``P(t)``: human keypoint → nearest object vertex pairs within τ_j (§3.4), kept as
+        dense ``(T, H, 9, O)`` masks and object-frame vertices."""
+        d = self.data
+        T, H = len(d.reference), d.human_keypoints.shape[1]
+        kp = d.human_keypoints.reshape(T, H * 9, 3)
+        kp = np.where(np.isfinite(kp), kp, 1e6)  # undetected: never within τ
+        verts = [o.vertices for o in d.scene.objects]
+        pairs = geom.contact_pairs(kp, verts, d.targets, np.tile(TAU, H))
+        self.prior = np.zeros((T, H, 9, self.O), bool)
+        self.prior_v = np.zeros((T, H, 9, self.O, 3))
+        for f, j, o, v in zip(pairs.frame, pairs.keypoint, pairs.object, pairs.vertex, strict=True):
+            self.prior[f, j // 9, j % 9, o] = True
+            self.prior_v[f, j // 9, j % 9, o] = verts[o][v]
+        self.surface = [torch.tensor(geom_sample(o), dtype=torch.float32) for o in d.scene.objects]
+
+    # ------------------------------------------------------------------ the contract
+
+    def reset(self) -> torch.Tensor:
+        self._reset(np.arange(self.num_envs))
+        return self._obs()
+
+    def _reset(self, ids: np.ndarray) -> None:
+        if len(ids) == 0:
+            return
+        ref = self.data.reference
+        self.state = self.env.reset(ids, q=np.broadcast_to(ref.q[0], (len(ids), ref.q.shape[1])))
+        self.t[ids] = 0
+        self.res_pos[ids] = self.res_rot[ids] = 0.0
+        self.res_jnt[ids] = 0.0
+        self.ok[ids] = True
+        self.err_pos[ids] = self.err_rot[ids] = 0.0
+        self.start_z[ids] = torch.tensor(self.state.object_poses[ids, :, 2, 3], dtype=torch.float32)
+
+    def joint_targets(self, actions: np.ndarray) -> np.ndarray:
+        """PD targets ``(N, dof)`` for ``actions (N, num_actions)`` (accumulating them)."""
+        c, ref = self.cfg, self.data.reference
+        a = np.clip(actions, -1.0, 1.0)
+        nxt = np.minimum(self.t + 1, len(ref) - 1)
+        k = 0
+        for h in range(self.H):
+            self.res_pos[:, h] += c.action_pos * a[:, k : k + 3]
+            self.res_rot[:, h] += c.action_rot * a[:, k + 3 : k + 6]
+            k += 6
+        self.res_pos = np.clip(self.res_pos, -c.max_residual_pos, c.max_residual_pos)
+        norm = np.linalg.norm(self.res_rot, axis=-1, keepdims=True)
+        self.res_rot *= np.minimum(1.0, c.max_residual_rot / np.maximum(norm, 1e-12))
+        self.res_jnt = np.clip(
+            self.res_jnt + c.action_joint * a[:, k:], -c.max_residual_joint, c.max_residual_joint
+        )
+        W = ref.wrist_poses[nxt].copy()  # (N, H, 4, 4)
+        W[..., :3, 3] += self.res_pos
+        W[..., :3, :3] = _exp(self.res_rot) @ W[..., :3, :3]
+        W = self.base_inv @ W
+        q = self.state.q
+        t0 = time.perf_counter()
+        sol = self.robot.ik(W, q, max_iterations=c.ik_iterations, restarts=0)
+        self.timers["ik"] += time.perf_counter() - t0
+        targets = sol.q
+        fj = self.finger_all
+        targets[:, fj] = np.clip(ref.q[nxt][:, fj] + self.res_jnt, self.lo[fj], self.hi[fj])
+        return targets
+
+    def step(self, actions: torch.Tensor):
+        a = actions.detach().cpu().numpy().astype(np.float64)
+        if a.shape != (self.num_envs, self.num_actions) or not np.isfinite(a).all():
+            raise InvalidInputError(f"actions: finite ({self.num_envs}, {self.num_actions}) needed")
+        targets = self.joint_targets(a)
+        t0 = time.perf_counter()
+        self.state = self.env.step(targets)
+        t1 = time.perf_counter()
+        self.t += 1
+        rew, terms, pos_err, rot_err = self._reward()
+        self.timers["sim"] += t1 - t0
+        self.timers["reward"] += time.perf_counter() - t1
+        self.err_pos += pos_err
+        self.err_rot += rot_err
+        self.ok &= (pos_err < SUCCESS_POS) & (rot_err < SUCCESS_ROT)
+        done = (self.t >= self.max_episode_length) | (pos_err > self.cfg.terminate_distance)
+        info = {f"reward/{k}": torch.tensor(v, dtype=torch.float32) for k, v in terms.items()}
+        ids = np.flatnonzero(done)
+        if len(ids):
+            info["episode_success"] = torch.tensor(
+                self.ok[ids] & (self.t[ids] >= self.max_episode_length)
+            )
+            info["episode_pos_error"] = torch.tensor(self.err_pos[ids] / self.t[ids])
+            info["episode_rot_error"] = torch.tensor(self.err_rot[ids] / self.t[ids])
+            info["episode_length"] = torch.tensor(self.t[ids])
+            self._reset(ids)
+        return self._obs(), torch.tensor(rew, dtype=torch.float32), torch.tensor(done), info
+
+    # ------------------------------------------------------------------ observations, rewards
+
+    def _obs(self) -> torch.Tensor:
+        s, ref, d = self.state, self.data.reference, self.data
+        nxt = np.minimum(self.t + 1, len(ref) - 1)
+        tt = lambda x: torch.tensor(x, dtype=torch.float32)  # noqa: E731
+        wr, wref = tt(s.wrist_poses), tt(ref.wrist_poses[nxt])
+        ob, tgt = tt(s.object_poses), tt(d.targets[nxt])
+        parts = [
+            tt(s.q),
+            tt(s.qd) * 0.1,
+            tt(ref.q[nxt][:, self.finger_all]),
+            wr[..., :3, 3].flatten(1),
+            _six_d(wr[..., :3, :3]).flatten(1),
+            wref[..., :3, 3].flatten(1),
+            _six_d(wref[..., :3, :3]).flatten(1),
+            ob[..., :3, 3].flatten(1),
+            _six_d(ob[..., :3, :3]).flatten(1),
+            tgt[..., :3, 3].flatten(1),
+            _six_d(tgt[..., :3, :3]).flatten(1),
+            tt(self.t / self.max_episode_length)[:, None],
+        ]
+        return torch.cat(parts, dim=1)
+
+    def _reward(self):
+        s, ref, d, c = self.state, self.data.reference, self.data, self.cfg.rewards
+        t = np.minimum(self.t, len(ref) - 1)
+        tt = lambda x: torch.tensor(x, dtype=torch.float32)  # noqa: E731
+        ob = tt(s.object_poses)
+        tgt = tt(d.targets[t])
+        pos_err = (ob[..., :3, 3] - tgt[..., :3, 3]).norm(dim=-1)  # (N, O)
+        rot_err = R.rotation_error(ob[..., :3, :3], tgt[..., :3, :3])
+        lift = R.lifted(ob[..., :3, 3], self.start_z, c.lift_height)
+        lift_factor_c = c.w_c1 + c.w_c2 * lift
+        kp, nrm = tt(s.keypoints), tt(s.keypoint_normals)
+        w = c.keypoint_weights()
+        terms: dict[str, np.ndarray] = {}
+        if c.contact == "dexman":
+            v = tt(self.prior_v[t])  # (N, H, K, O, 3) object frame
+            v = torch.einsum("noij,nhkoj->nhkoi", ob[..., :3, :3], v) + ob[:, None, None, :, :3, 3]
+            att = R.contact_attraction(kp, nrm, v, tt(self.prior[t]), w, c.gamma, c.lambda_c)
+            terms["contact"] = (att * lift_factor_c).mean(-1)
+        elif c.contact == "maniptrans":
+            surf = torch.stack(
+                [
+                    torch.einsum("nij,sj->nsi", ob[:, o, :3, :3], self.surface[o])
+                    + ob[:, o, None, :3, 3]
+                    for o in range(self.O)
+                ],
+                dim=1,
+            )
+            terms["contact"] = (R.nearest_surface(kp, surf, w, c.lambda_c) * lift_factor_c).mean(-1)
+        elif c.contact == "dexmachina":
+            v = tt(self.prior_v[t])
+            v = (
+                torch.einsum("noij,nhkoj->nhkoi", tgt[..., :3, :3], v)
+                + tgt[:, None, None, :, :3, 3]
+            )
+            att = R.contact_attraction(kp, nrm, v, tt(self.prior[t]), w, 0.0, c.lambda_c)
+            terms["contact"] = (att * lift_factor_c).mean(-1)
+        if c.task:
+            fo = R.object_following(pos_err, rot_err, c) * (c.w_o1 + c.w_o2 * lift)
+            terms["object"] = fo.mean(-1)
+        if c.imitation:
+            wr, wref = tt(s.wrist_poses), tt(ref.wrist_poses[t])
+            wp = (wr[..., :3, 3] - wref[..., :3, 3]).norm(dim=-1)
+            wrot = R.rotation_error(wr[..., :3, :3], wref[..., :3, :3])
+            jerr = (tt(s.q[:, self.finger_all]) - tt(ref.q[t][:, self.finger_all])).abs()
+            terms["imitation"] = R.imitation(wp, wrot, jerr, c)
+        total = sum(terms.values()) if terms else torch.zeros(self.num_envs)
+        out = {k: v.numpy() for k, v in terms.items()}
+        return total.numpy(), out, pos_err.max(-1).values.numpy(), rot_err.max(-1).values.numpy()
+
+
+def geom_sample(obj: sim.SceneObject, n: int = 256) -> np.ndarray:
+    """``(n, 3)`` surface points of a scene object (object frame), for the ManipTrans term."""
+    import trimesh
+
+    pts, _ = trimesh.sample.sample_surface(trimesh.Trimesh(obj.vertices, obj.faces), n, seed=0)
+    return np.asarray(pts)

@@ -1,0 +1,186 @@
+"""Residual RL: reward terms against hand-computed values, the tracking task's contract, PPO on
+a toy problem, and training runs (checkpoint, resume, evaluate, the command line)."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from dexman import cli, perception, pipeline
+from dexman.errors import InvalidInputError
+from dexman.rl import rewards as R
+from dexman.rl.ppo import PPO, PPOConfig
+from dexman.rl.runs import TrainConfig, evaluate, train
+from dexman.rl.task import TaskConfig, TrackingTask
+from dexman.sources import MocapDemo, synthetic
+
+TINY_PPO = PPOConfig(hidden=(32, 32), horizon=8, minibatch=32, epochs=2)
+
+
+@pytest.fixture(scope="module")
+def data(tmp_path_factory):
+    """Task data of a short synthetic one-hand lift, from its ground truth (no perception)."""
+    root = tmp_path_factory.mktemp("rl")
+    p = synthetic.generate(synthetic.SynthSpec(frames=24, image_size=(60, 80)), root / "d")
+    t = np.load(p / "truth.npz")
+    demo = MocapDemo(p, "d", t["hands_sim"], t["vertices"], t["faces"], t["T_sim_obj"], 30.0,
+                     0.75)  # fmt: skip
+    return pipeline.task_data(perception.perceive(demo), place=False)
+
+
+# ------------------------------------------------------------------------------ rewards
+
+
+def test_contact_attraction_matches_eq_1_by_hand():
+    kp = torch.zeros(1, 1, 9, 3)
+    nrm = torch.zeros(1, 1, 9, 3)
+    nrm[..., 2] = 1.0
+    v = torch.zeros(1, 1, 9, 1, 3)
+    v[0, 0, 0, 0] = torch.tensor([0.0, 0.0, 0.02])  # tip 0: 2 cm straight along its normal
+    v[0, 0, 5, 0] = torch.tensor([0.03, 0.0, 0.0])  # palm 5: 3 cm sideways
+    prior = torch.zeros(1, 1, 9, 1, dtype=torch.bool)
+    prior[0, 0, [0, 5], 0] = True
+    cfg = R.RewardConfig()
+    got = R.contact_attraction(kp, nrm, v, prior, cfg.keypoint_weights(), 1.0, 400.0)
+    want = 0.5 * 2 * math.exp(-400 * 0.02**2) + 2.0 * 1 * math.exp(-400 * 0.03**2)
+    assert float(got) == pytest.approx(want, rel=1e-6)
+    prior[0, 0, 5, 0] = False
+    got = R.contact_attraction(kp, nrm, v, prior, cfg.keypoint_weights(), 1.0, 400.0)
+    assert float(got) == pytest.approx(0.5 * 2 * math.exp(-400 * 0.02**2), rel=1e-6)
+
+
+def test_object_following_imitation_and_errors_by_hand():
+    cfg = R.RewardConfig()
+    got = R.object_following(torch.tensor([[0.01]]), torch.tensor([[0.1]]), cfg)
+    assert float(got) == pytest.approx(5 * math.exp(-0.8) + math.exp(-0.3), rel=1e-6)
+    got = R.imitation(torch.tensor([[0.1, 0.1]]), torch.tensor([[0.05, 0.05]]),
+                      torch.tensor([[0.0, 0.1]]), cfg)  # fmt: skip
+    want = 0.5 * math.exp(-0.2) + 0.5 * math.exp(-1.0) + 0.5 * (1 + math.exp(-2.0)) / 2
+    assert float(got) == pytest.approx(want, rel=1e-6)
+    a = 0.3
+    Rz = torch.tensor([[math.cos(a), -math.sin(a), 0], [math.sin(a), math.cos(a), 0], [0, 0, 1]])
+    assert float(R.rotation_error(Rz, torch.eye(3))) == pytest.approx(a, abs=1e-4)
+    surf = torch.tensor([[[[0.0, 0.0, 0.01], [1.0, 1.0, 1.0]]]])
+    kp = torch.zeros(1, 1, 9, 3)
+    got = R.nearest_surface(kp, surf, cfg.keypoint_weights(), 400.0)
+    assert float(got) == pytest.approx((0.5 * 5 + 2.0 * 4) * math.exp(-400 * 1e-4), rel=1e-5)
+    lift = R.lifted(torch.tensor([[[0, 0, 0.80]]]), torch.tensor([[0.78]]), 0.01)
+    assert float(lift) == 1.0
+
+
+@pytest.mark.parametrize("bad", [{"contact": "magic"}, {"lambda_c": -1.0}, {"w_o2": float("nan")}])
+def test_bad_reward_configs_are_refused(bad):
+    with pytest.raises(InvalidInputError):
+        R.RewardConfig(**bad)
+
+
+# ------------------------------------------------------------------------------ the task
+
+
+@pytest.mark.parametrize("contact", ["dexman", "none", "maniptrans", "dexmachina"])
+def test_the_task_honours_its_contract(data, contact):
+    cfg = TaskConfig(rewards=R.RewardConfig(contact=contact))
+    task = TrackingTask(data, num_envs=3, config=cfg)
+    obs = task.reset()
+    assert obs.shape == (3, task.num_obs) and obs.dtype == torch.float32
+    assert task.num_actions == 2 * 6 + 44 and task.max_episode_length == 23
+    total = 0
+    for _ in range(task.max_episode_length):
+        obs, rew, done, info = task.step(torch.zeros(3, task.num_actions))
+        assert torch.isfinite(obs).all() and torch.isfinite(rew).all()
+        assert ("reward/contact" in info) == (contact != "none")
+        total += int(done.sum())
+        if "episode_success" in info:
+            assert info["episode_length"].max() <= 23
+    assert total >= 3  # every episode ended once
+    with pytest.raises(InvalidInputError):
+        task.step(torch.zeros(2, task.num_actions))
+
+
+def test_zero_actions_follow_the_reference(data):
+    task = TrackingTask(data, num_envs=2)
+    task.reset()
+    q = task.joint_targets(np.zeros((2, task.num_actions)))
+    ref = data.reference.q[1]
+    np.testing.assert_allclose(q[:, task.finger_all], np.broadcast_to(ref[task.finger_all],
+                               (2, len(task.finger_all))), atol=1e-9)  # fmt: skip
+    arm = task.robot.arm_joints("right")
+    assert np.abs(q[:, arm] - ref[arm]).max() < 0.05
+    # Actions accumulate: the same push twice moves the wrist target twice as far.
+    a = np.zeros((2, task.num_actions))
+    a[:, 6] = 1.0  # right hand Δx
+    task.joint_targets(a)
+    task.joint_targets(a)
+    assert task.res_pos[0, 1, 0] == pytest.approx(2 * task.cfg.action_pos)
+
+
+# ------------------------------------------------------------------------------ PPO
+
+
+class _Toy:
+    """Reward −|a − 0.5|² for a constant observation: PPO should move its mean to 0.5."""
+
+    num_envs, num_obs, num_actions, max_episode_length = 64, 3, 2, 10
+
+    def __init__(self):
+        self.t = torch.zeros(64)
+
+    def reset(self):
+        return torch.ones(64, 3)
+
+    def step(self, a):
+        self.t += 1
+        done = self.t >= 10
+        self.t[done] = 0
+        r = -((a.clamp(-1, 1) - 0.5) ** 2).sum(-1)
+        return torch.ones(64, 3), r, done, {"reward/toy": r}
+
+
+def test_ppo_learns_a_toy_problem():
+    ppo = PPO(_Toy(), PPOConfig(hidden=(32, 32), horizon=16, minibatch=256, lr=3e-3,
+                                warmup_updates=0), seed=0)  # fmt: skip
+    for _ in range(40):
+        batch, _, _ = ppo.rollout()
+        ppo.update(batch)
+    mu = ppo.model.act(torch.ones(1, 3), deterministic=True)
+    np.testing.assert_allclose(mu.numpy(), [[0.5, 0.5]], atol=0.1)
+
+
+# ------------------------------------------------------------------------------ runs
+
+
+def test_a_run_checkpoints_resumes_and_evaluates(data, tmp_path):
+    cfg = TrainConfig(num_envs=4, updates=2, ppo=TINY_PPO, checkpoint_every=1)
+    run = tmp_path / "run"
+    train(data, run, cfg, resume=False, log=lambda m: None)
+    lines = (run / "log.jsonl").read_text().splitlines()
+    assert len(lines) == 2 and (run / "checkpoint.pt").exists() and (run / "curve.png").exists()
+    row = json.loads(lines[-1])
+    keys = ["reward/total", "reward/contact", "reward/object", "reward/imitation"]
+    keys += ["env_steps_per_s", "loss/policy", "time/sim", "time/ik", "time/policy"]
+    for key in keys:
+        assert key in row, key
+    train(None, run, TrainConfig(updates=3), log=lambda m: None)
+    assert len((run / "log.jsonl").read_text().splitlines()) == 3
+    res = evaluate(run, rollouts=3)
+    assert set(res) >= {"success_rate", "E_r", "E_t", "baseline_success_rate"}
+    assert res["updates"] == 3 and 0 <= res["success_rate"] <= 1
+    with pytest.raises(InvalidInputError):
+        train(None, tmp_path / "empty", None)
+
+
+def test_the_command_line_trains_and_evaluates(data, tmp_path, capsys):
+    src = tmp_path / "d"
+    synthetic.generate(synthetic.SynthSpec(frames=24, image_size=(90, 120)), src)
+    cfg = tmp_path / "cfg.json"
+    cfg.write_text(json.dumps(TrainConfig(num_envs=4, updates=1, ppo=TINY_PPO).to_dict()))
+    run = tmp_path / "run"
+    assert cli.main(["train", str(src), "--out", str(run), "--config", str(cfg)]) == 0
+    assert cli.main(["evaluate", str(run), "--rollouts", "2", "--json"]) == 0
+    out = capsys.readouterr().out
+    assert '"success_rate"' in out and "baseline_success_rate" in out
+    assert cli.main(["evaluate", str(tmp_path / "nothing")]) == 2
