@@ -72,11 +72,14 @@ class RunningNorm(nn.Module):
 
 
 class ActorCritic(nn.Module):
-    """Separate actor and critic MLPs on normalised observations; a state-independent log-std."""
+    """Separate actor and critic MLPs on normalised observations; a state-independent log-std.
+    The critic predicts returns normalised by their running statistics (``value_norm``), so
+    the value clipping acts on a unit scale whatever the size of the rewards."""
 
     def __init__(self, num_obs: int, num_actions: int, cfg: PPOConfig) -> None:
         super().__init__()
         self.norm = RunningNorm(num_obs)
+        self.value_norm = RunningNorm(1)
         self.actor = mlp(num_obs, cfg.hidden, num_actions)
         self.critic = mlp(num_obs, cfg.hidden, 1)
         self.log_std = nn.Parameter(torch.full((num_actions,), cfg.init_log_std))
@@ -90,7 +93,13 @@ class ActorCritic(nn.Module):
         return torch.distributions.Normal(mu, self.log_std.exp().expand_as(mu)), mu
 
     def value(self, obs: torch.Tensor) -> torch.Tensor:
+        """Normalised value."""
         return self.critic(self.norm(obs)).squeeze(-1)
+
+    def value_denorm(self, obs: torch.Tensor) -> torch.Tensor:
+        """Value in reward units."""
+        vn = self.value_norm
+        return self.value(obs) * (vn.var.sqrt() + 1e-8) + vn.mean
 
     @torch.no_grad()
     def act(self, obs: torch.Tensor, deterministic: bool = False) -> torch.Tensor:
@@ -130,14 +139,14 @@ class PPO:
                 d, _ = self.model.dist(self.obs)
                 a = d.sample()
                 obs[k], act[k], logp[k] = self.obs, a, d.log_prob(a).sum(-1)
-                val[k] = self.model.value(self.obs)
+                val[k] = self.model.value_denorm(self.obs)
             self.obs, r, dn, info = env.step(a)
             rew[k], done[k] = r, dn.float()
             infos.append(info)
             if k % 8 == 7:
                 self.model.norm.update(self.obs)
         with torch.no_grad():
-            val[-1] = self.model.value(self.obs)
+            val[-1] = self.model.value_denorm(self.obs)
         adv = torch.zeros(c.horizon, N)
         last = torch.zeros(N)
         for k in reversed(range(c.horizon)):
@@ -146,14 +155,18 @@ class PPO:
             last = delta + c.gamma * c.lam * nonterm * last
             adv[k] = last
         ret = adv + val[:-1]
+        vn = self.model.value_norm
+        vn.update(ret.reshape(-1, 1))
+        scale = vn.var.sqrt() + 1e-8
+        ret_n, val_n = (ret - vn.mean) / scale, (val[:-1] - vn.mean) / scale
         return (
             (
                 obs.flatten(0, 1),
                 act.flatten(0, 1),
                 logp.flatten(0, 1),
                 adv.flatten(0, 1),
-                ret.flatten(0, 1),
-                val[:-1].flatten(0, 1),
+                ret_n.flatten(0, 1),
+                val_n.flatten(0, 1),
             ),
             rew,
             infos,

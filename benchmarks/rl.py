@@ -1,0 +1,56 @@
+"""The training loop's speed: env-steps/s of PPO on the residual tracking task, and the share
+of its time in simulation, IK, rewards and the policy (rollout inference plus the update).
+
+The task is a synthetic one-hand box lift built from the generator's ground truth (no
+perception), at the default training settings (64 worlds, horizon 32). The simulation backend
+is dexman's rapier VecEnv; there is no MuJoCo backend for the task to compare against.
+
+    python benchmarks/rl.py --quick --json
+"""
+
+from __future__ import annotations
+
+import json
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from dexman import perception, pipeline
+from dexman.geom import get_num_threads
+from dexman.rl.runs import TrainConfig, train
+from dexman.sources import MocapDemo, synthetic
+
+from _common import main
+
+
+def run(quick: bool) -> dict:
+    updates, envs = (3, 32) if quick else (10, 64)
+    with tempfile.TemporaryDirectory() as tmp:
+        p = synthetic.generate(synthetic.SynthSpec(frames=60, image_size=(60, 80)), Path(tmp) / "d")
+        t = np.load(p / "truth.npz")
+        demo = MocapDemo(p, "d", t["hands_sim"], t["vertices"], t["faces"], t["T_sim_obj"],
+                         30.0, 0.75)  # fmt: skip
+        data = pipeline.task_data(perception.perceive(demo), place=False)
+        cfg = TrainConfig(num_envs=envs, updates=updates, checkpoint_every=10**6)
+        rows = []
+        train(data, Path(tmp) / "run", cfg, resume=False, log=lambda m: None)
+        for line in (Path(tmp) / "run" / "log.jsonl").read_text().splitlines():
+            rows.append(json.loads(line))
+    rows = rows[1:] or rows  # the first update also pays for warm-up
+    mean = lambda k: float(np.mean([r[k] for r in rows]))  # noqa: E731
+    return {
+        "env_steps_per_s": mean("env_steps_per_s"),
+        "sim_fraction": mean("time/sim"),
+        "ik_fraction": mean("time/ik"),
+        "reward_fraction": mean("time/reward"),
+        "policy_fraction": mean("time/policy"),
+        "num_envs": envs,
+        "updates": updates,
+        "threads": get_num_threads(),
+        "mujoco_backend": "none",
+    }
+
+
+if __name__ == "__main__":
+    main(run, __doc__)
