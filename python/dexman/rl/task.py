@@ -6,9 +6,9 @@ The VecEnv contract (shapes for ``N`` environments; torch float32 on the CPU):
 * ``reset() -> obs (N, num_obs)``: every environment back to frame 0.
 * ``step(actions (N, num_actions)) -> (obs (N, num_obs), rewards (N,), dones (N,) bool,
   info)``: actions are clipped to [-1, 1]; environments that finish (the last frame, or the
-  object more than ``terminate_distance`` from its target) are reset and their ``obs`` is the
-  new episode's first. ``info`` holds ``reward/<term>`` (N,) unscaled-by-step means, and for the
-  finished environments ``episode_success`` (bool), ``episode_pos_error`` and
+  object more than ``terminate_distance`` from its target, 4 cm by default) are reset and
+  their ``obs`` is the new episode's first. ``info`` holds ``reward/<term>`` (N,), and for
+  the finished environments ``episode_success`` (bool), ``episode_pos_error`` and
   ``episode_rot_error`` (means over the episode) and ``episode_length``.
 
 Observations (Tab. 6): joint positions and velocities, the reference's finger joints at the
@@ -56,8 +56,10 @@ class TaskConfig:
     max_residual_rot: float = 0.6
     max_residual_joint: float = 0.8
     ik_iterations: int = 10
-    terminate_distance: float = 0.08
-    """End an episode early when the object is this far from its target."""
+    terminate_distance: float = 0.04
+    """End an episode early when the object is this far from its target. Near the 3 cm success
+    bound: with 8 cm the one-hand lift learned to follow within 4–7 cm, with 4 cm within
+    2–3 cm, in the same 300 updates."""
     object_pos_noise: float = 0.0
     """Horizontal start perturbation of the object (std, m) at each reset."""
     object_yaw_noise: float = 0.0
