@@ -11,10 +11,10 @@ The VecEnv contract (shapes for ``N`` environments; torch float32 on the CPU):
   the finished environments ``episode_success`` (bool), ``episode_pos_error`` and
   ``episode_rot_error`` (means over the episode) and ``episode_length``.
 
-Observations (Tab. 6): joint positions and velocities, the reference's finger joints at the
-next frame, the current and reference wrist poses (position + 6-D rotation per hand), the
-object's pose and its target at the next frame (position + 6-D rotation per object), the
-episode phase ``t / T``.
+Observations (Tab. 6, plus the accumulated residuals, scaled by their bounds): joint
+positions and velocities, the reference's finger joints at the next frame, the current and
+reference wrist poses (position + 6-D rotation per hand), the object's pose and its target at
+the next frame (position + 6-D rotation per object), the episode phase ``t / T``.
 
 Actions per hand: ``Δx`` (3), ``Δω`` (3), ``Δθ`` (that hand's finger joints), each scaled and
 **accumulated** over the episode (clipped to ``max_residual_*``). The wrist target is the
@@ -257,7 +257,7 @@ class TrackingTask:
     # ------------------------------------------------------------------ observations, rewards
 
     def _obs(self) -> torch.Tensor:
-        s, ref, d = self.state, self.data.reference, self.data
+        s, ref, d, c = self.state, self.data.reference, self.data, self.cfg
         nxt = np.minimum(self.t + 1, len(ref) - 1)
         tt = lambda x: torch.tensor(x, dtype=torch.float32)  # noqa: E731
         wr, wref = tt(s.wrist_poses), tt(ref.wrist_poses[nxt])
@@ -275,6 +275,11 @@ class TrackingTask:
             tgt[..., :3, 3].flatten(1),
             _six_d(tgt[..., :3, :3]).flatten(1),
             tt(self.t / self.max_episode_length)[:, None],
+            # The accumulated residuals are part of the state: without them the policy cannot
+            # tell how far it has moved off the reference, nor undo it (e.g. at a release).
+            tt(self.res_pos).flatten(1) / c.max_residual_pos,
+            tt(self.res_rot).flatten(1) / c.max_residual_rot,
+            tt(self.res_jnt) / c.max_residual_joint,
         ]
         return torch.cat(parts, dim=1)
 
