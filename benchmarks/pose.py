@@ -47,7 +47,7 @@ def metrics(track, truth) -> dict:
     masks = np.unpackbits(truth["masks"], axis=-1)[..., : truth["depth"].shape[-1]].astype(bool)
     depth = truth["depth"].astype(np.float64)
     # Dense surface points: the silhouette of the failure rate is a vertex projection.
-    model = perception._sample_surface(v, f, 4000, 0)
+    model = perception.sample_surface(v, f, 4000, 0)
     return {
         "add_s_auc": geom.auc(geom.add_s(T, G, model), 0.10),
         "add_s_auc_raw": geom.auc(geom.add_s(T, G, model, align=False), 0.10),

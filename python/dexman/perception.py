@@ -28,8 +28,7 @@ from __future__ import annotations
 import math
 import os
 import time
-from dataclasses import asdict, dataclass, field
-from typing import Any
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -416,7 +415,8 @@ def propagate_mask(
 # ------------------------------------------------------------------------------ object pose
 
 
-def _sample_surface(vertices, faces, n, seed):
+def sample_surface(vertices, faces, n, seed=0) -> np.ndarray:
+    """``(≈n, 3)`` points spread evenly over a mesh's surface (its frame), for a seed."""
     import trimesh
 
     mesh = trimesh.Trimesh(vertices, faces, process=False)
@@ -472,7 +472,7 @@ def _initial_pose(observed, vertices, faces, cfg, up=None, forward=None, mask=No
     normally upright in their own frame) is kept, so the choice is stable and canonical."""
     centre = observed.mean(axis=0)
     found = []
-    base = _sample_surface(vertices, faces, cfg.model_points, cfg.seed)
+    base = sample_surface(vertices, faces, cfg.model_points, cfg.seed)
     sub = observed[np.random.default_rng(cfg.seed).permutation(len(observed))[:400]]
     for s in cfg.scales:
         model = base * s
@@ -732,7 +732,7 @@ def perceive(
     scale = 1.0
     if poses_sidecar is not None:
         T_cam_obj = poses_sidecar
-        model = _sample_surface(vertices, faces, cfg.model_points, cfg.seed)
+        model = sample_surface(vertices, faces, cfg.model_points, cfg.seed)
         conf = np.ones(len(T_cam_obj))
         notes.append("object poses: sidecar")
     else:
@@ -789,7 +789,3 @@ def perceive(
         notes,
         timings,
     )
-
-
-def config_dict(cfg: PerceptionConfig) -> dict[str, Any]:
-    return asdict(cfg)

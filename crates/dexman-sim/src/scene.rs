@@ -285,10 +285,7 @@ impl SceneWorld {
                             half_length,
                         } => ColliderBuilder::cylinder(*half_length, *radius),
                         GeomShape::Box { half } => ColliderBuilder::cuboid(half[0], half[1], half[2]),
-                        GeomShape::Unsupported(kind) if !collides && body.inertial.is_some() => {
-                            let _ = kind;
-                            continue;
-                        }
+                        GeomShape::Unsupported(_) if !collides && body.inertial.is_some() => continue,
                         GeomShape::Unsupported(kind) => {
                             return Err(model_error(format!(
                                 "body {} geom {gi}: type \"{kind}\" is not simulated; describe collision geometry with spheres, capsules, cylinders and boxes",

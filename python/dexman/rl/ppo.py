@@ -113,7 +113,6 @@ class PPO:
     def __init__(self, env, cfg: PPOConfig | None = None, seed: int = 0) -> None:
         self.env, self.cfg = env, cfg or PPOConfig()
         torch.manual_seed(seed)
-        self.gen = torch.Generator().manual_seed(seed)
         self.model = ActorCritic(env.num_obs, env.num_actions, self.cfg)
         self.opt = torch.optim.Adam(self.model.parameters(), lr=self.cfg.lr)
         self.updates = 0

@@ -38,6 +38,7 @@ import torch
 from dexman import geom, sim
 from dexman import robot as robot_mod
 from dexman.errors import InvalidInputError
+from dexman.perception import sample_surface
 from dexman.retarget import Reference
 from dexman.rl import rewards as R
 
@@ -177,7 +178,10 @@ class TrackingTask:
         for f, j, o, v in zip(pairs.frame, pairs.keypoint, pairs.object, pairs.vertex, strict=True):
             self.prior[f, j // 9, j % 9, o] = True
             self.prior_v[f, j // 9, j % 9, o] = verts[o][v]
-        self.surface = [torch.tensor(geom_sample(o), dtype=torch.float32) for o in d.scene.objects]
+        self.surface = [
+            torch.tensor(sample_surface(o.vertices, o.faces, 256), dtype=torch.float32)
+            for o in d.scene.objects
+        ]
 
     # ------------------------------------------------------------------ the contract
 
@@ -331,11 +335,3 @@ class TrackingTask:
         total = sum(terms.values()) if terms else torch.zeros(self.num_envs)
         out = {k: v.numpy() for k, v in terms.items()}
         return total.numpy(), out, pos_err.max(-1).values.numpy(), rot_err.max(-1).values.numpy()
-
-
-def geom_sample(obj: sim.SceneObject, n: int = 256) -> np.ndarray:
-    """``(n, 3)`` surface points of a scene object (object frame), for the ManipTrans term."""
-    import trimesh
-
-    pts, _ = trimesh.sample.sample_surface(trimesh.Trimesh(obj.vertices, obj.faces), n, seed=0)
-    return np.asarray(pts)
