@@ -151,12 +151,34 @@ def test_retarget_a_synthetic_motion(g1, nets, tmp_path):
 def test_a_failed_frame_does_not_spoil_its_neighbours(g1, nets):
     hands, _ = synthetic_human(g1, T=40)
     hands[20, 0] += [1.5, 0.0, 0.0]  # the left hand jumps out of reach for one frame
-    ref = retarget(hands, fps=30, robot=g1, neural_ik=nets, smoothing=2)
+    ref = retarget(hands, fps=30, robot=g1, neural_ik=nets, smoothing=2, target_smoothing=0)
     assert ref.ik_success[:, 1].all()
     assert not ref.ik_success[20, 0] and ref.ik_success[np.arange(40) != 20, 0].all()
     near = [17, 18, 19, 21, 22, 23]
     assert ref.wrist_pos_error[near, 0].max() < 5e-3
     assert ref.wrist_rot_error[near, 0].max() < 0.03
+
+
+def test_a_glitch_is_left_out_of_the_wrist_filter(g1, nets):
+    hands, _ = synthetic_human(g1, T=40)
+    clean = retarget(hands, fps=30, robot=g1, neural_ik=nets)
+    glitch = hands.copy()
+    glitch[20, 0] += [0.3, 0.0, 0.0]  # one frame of a wrong detection, 30 cm off
+    ref = retarget(glitch, fps=30, robot=g1, neural_ik=nets)
+    # The filtered targets, the glitch frame included, stay where the clean ones are.
+    off = np.linalg.norm(ref.wrist_targets[..., :3, 3] - clean.wrist_targets[..., :3, 3], axis=-1)
+    assert off.max() < 2e-3, off.max()
+    assert ref.ik_success.all()
+
+
+def test_the_wrist_filter_removes_frame_to_frame_rotation_noise(g1, nets):
+    hands, _ = synthetic_human(g1, T=40)
+    noisy = hands + np.random.default_rng(0).normal(scale=0.004, size=hands.shape)
+    raw = retarget(noisy, fps=30, robot=g1, neural_ik=nets, target_smoothing=0)
+    ref = retarget(noisy, fps=30, robot=g1, neural_ik=nets)
+    step = lambda q: np.abs(np.diff(q, axis=0)).max()  # noqa: E731
+    arms = np.concatenate([g1.arm_joints("left"), g1.arm_joints("right")])
+    assert step(ref.q[:, arms]) < 0.5 * step(raw.q[:, arms])
 
 
 def test_retarget_rescales_a_larger_human_hand(g1, nets):

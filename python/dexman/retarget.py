@@ -13,12 +13,17 @@ Input: human hand keypoints in the simulator frame, ``(T, 2, 21, 3)`` metres, ha
    the palm side is -y, as on the robot. The same construction on the robot's own wrist and MCP
    keypoints differs from its wrist frame by a fixed rotation (about 10° on the G1-Shadow);
    that offset, measured once at the neutral pose, is removed from the human frames, which then
-   are the IK targets of the robot wrists.
+   are the IK targets of the robot wrists, after a Gaussian filter in time
+   (``target_smoothing`` frames; rotations projected back onto SO(3)). The filter matters: a
+   frame built from knuckles 2 cm apart turns by up to 0.5 rad between frames under 4 mm
+   keypoint noise, and a 7-DoF arm that follows it swings its redundant joints by up to 4 rad
+   in a frame (0.17 rad once filtered with 2 frames).
 3. Human fingertips are expressed in the human wrist frame and rescaled to the robot hand's
    size by ``s = L_robot / L_human``, the wrist-to-middle-MCP length of the robot hand over the
    median of the human's over the sequence; the neural IK maps them to finger joints.
 4. Arm joints by damped-least-squares IK along the trajectory, each frame warm-started from the
-   last frame that converged. An arm's joints in frames where its IK failed (an unreachable
+   last frame (random restarts only for the first frame: a restart mid-sequence jumps to
+   another elbow branch and back). An arm's joints in frames where its IK failed (an unreachable
    target) are interpolated from the converged frames around them, so the failure does not
    leak into its neighbours; then every joint is smoothed in time with a Gaussian filter
    (``smoothing`` frames, 0 for none) and clipped to its limits.
@@ -174,6 +179,34 @@ def human_wrist_frames(keypoints: np.ndarray, sides: tuple[str, ...]) -> np.ndar
     return T
 
 
+def _smooth_frames(T: np.ndarray, sigma: float, outlier: float = 0.05) -> np.ndarray:
+    """Rigid frames ``(T, H, 4, 4)`` filtered in time (``sigma`` frames): positions and rotation
+    matrices averaged with Gaussian weights, the rotations projected back onto SO(3).
+
+    A frame whose position is more than ``outlier`` metres from the median of the 7 frames
+    around it (a detection glitch) gets no weight, so it does not leak into its neighbours;
+    it is replaced by their average.
+    """
+    if sigma <= 0 or len(T) < 2:
+        return T
+    n, h = T.shape[:2]
+    pos = T[..., :3, 3]
+    idx = np.clip(np.arange(n)[:, None] + np.arange(-3, 4)[None], 0, n - 1)
+    med = np.median(pos[idx], axis=1)  # (n, H, 3)
+    w = (np.linalg.norm(pos - med, axis=-1) <= outlier).astype(float)  # (n, H)
+    flat = T[..., :3, :].reshape(n, h, 12)
+    num = _gaussian_smooth((flat * w[..., None]).reshape(n, -1), sigma).reshape(n, h, 12)
+    den = _gaussian_smooth(w, sigma)[..., None]
+    avg = np.where(den > 1e-9, num / np.maximum(den, 1e-9), flat).reshape(n, h, 3, 4)
+    U, _, Vt = np.linalg.svd(avg[..., :3])
+    D = np.ones((n, h, 3))
+    D[..., 2] = np.sign(np.linalg.det(U @ Vt))
+    out = T.copy()
+    out[..., :3, :3] = (U * D[..., None, :]) @ Vt
+    out[..., :3, 3] = avg[..., 3]
+    return out
+
+
 def _gaussian_smooth(x: np.ndarray, sigma: float) -> np.ndarray:
     """Gaussian filter along axis 0 with edge values repeated (``sigma`` in frames)."""
     if sigma <= 0 or len(x) < 2:
@@ -191,6 +224,7 @@ def retarget(
     fps: float | None = None,
     robot: str | robot_mod.Robot = "g1_shadow",
     smoothing: float = 1.0,
+    target_smoothing: float = 2.0,
     neural_ik: dict[str, NeuralIK] | None = None,
     neural_ik_config: NeuralIKConfig | None = None,
     log=None,
@@ -203,6 +237,7 @@ def retarget(
         fps: frame rate (default: ``track.fps``, else 30).
         robot: a :class:`~dexman.robot.Robot` or a name/path for :func:`~dexman.robot.load`.
         smoothing: Gaussian filter width in frames applied to the joint trajectory.
+        target_smoothing: Gaussian filter width in frames applied to the human wrist frames.
         neural_ik: trained networks by side; by default the cached ones
             (:meth:`NeuralIK.load_or_train`, trained on first use).
     """
@@ -237,7 +272,7 @@ def retarget(
                       ("ring_mcp", RING_MCP)):  # fmt: skip
         own[:, idx] = kp0[:, robot_mod.KEYPOINTS.index(name)]
     offset = np.linalg.inv(wrist0) @ human_wrist_frames(own[None], sides)[0]  # (H, 4, 4)
-    targets = targets @ np.linalg.inv(offset)[None]
+    targets = _smooth_frames(targets @ np.linalg.inv(offset)[None], target_smoothing)
     targets[:, idle] = wrist0[idle]
 
     # Fingers: human tips in the wrist frame, rescaled, through the neural IK.
@@ -259,7 +294,8 @@ def retarget(
             q[:, nets[s].joints] = nets[s](tips_local[:, h])
 
     # Arms: IK along the trajectory; failed frames of an arm are bridged from its good ones.
-    ik = r.ik(targets, q[0], trajectory=True)
+    first = r.ik(targets[:1], q[0])
+    ik = r.ik(targets, first.q[0], trajectory=True, restarts=0)
     frames = np.arange(len(q))
     for h, s in enumerate(sides):
         arm = r.arm_joints(s)
