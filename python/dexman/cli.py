@@ -1,4 +1,5 @@
-"""The ``dexman`` command line: ``synth``, ``perceive``, ``train``, ``evaluate``.
+"""The ``dexman`` command line: ``curate``, ``inspect``, ``render``, ``synth``, ``perceive``,
+``train``, ``evaluate``.
 
 Errors the user can act on (bad paths, unreadable demos, bad specs) print one line naming the
 file and exit with status 2; nothing is left half-written.
@@ -124,9 +125,103 @@ def _evaluate(args) -> int:
     return 0
 
 
+def _curate(args) -> int:
+    from dexman import curate
+
+    cfg = curate.PRESETS[args.preset]
+    if args.config:
+        try:
+            cfg = curate.CurateConfig.from_dict(json.loads(Path(args.config).read_text()))
+        except (OSError, ValueError) as exc:
+            raise DexmanError(f"{args.config}: not a readable JSON config ({exc})") from exc
+    try:
+        report = curate.curate(
+            args.videos,
+            args.out,
+            cfg,
+            workers=args.workers,
+            executor=args.executor,
+            address=args.address,
+            resume=args.resume,
+            work=args.work,
+        )
+    except KeyboardInterrupt:
+        print(
+            f"interrupted: the finished episodes are in {args.out}; run the same command "
+            "again to go on",
+            file=sys.stderr,
+        )
+        return 130
+    print(
+        f"{report['processed']} of {report['demos']} demos processed, {report['episodes']} "
+        f"episodes written -> {args.out} (report.json)"
+    )
+    if report["processed"] == 0:
+        print("dexman curate: no demo could be processed", file=sys.stderr)
+        return 1
+    return 0
+
+
+def _inspect(args) -> int:
+    from dexman import datasets
+
+    ds = datasets.load(args.dataset)
+    info = ds.info
+    print(
+        f"{ds.root}: LeRobot {info['codebase_version']}, robot {info.get('robot_type')}, "
+        f"{info['total_episodes']} episodes, {info['total_frames']} frames at {info['fps']:g} fps"
+    )
+    print("features:")
+    for name, f in info["features"].items():
+        print(f"  {name:32s} {f['dtype']:8s} {tuple(f['shape'])}")
+    print("tasks:")
+    for k, t in enumerate(ds.tasks):
+        print(f"  {k}: {t}")
+    if ds.episodes:
+        print("episodes:")
+        print(f"  {'#':>4}  {'demo':24s} {'frames':>6}  {'E_t (m)':>8}  {'E_r (rad)':>9}  IoU")
+        for e in ds.episodes:
+            m = json.loads(e["meta"])
+            iou = "-" if m.get("mask_iou") is None else f"{m['mask_iou']:.3f}"
+            print(
+                f"  {e['episode_index']:>4}  {m.get('demo', '-')!s:24s} {e['length']:>6}  "
+                f"{m.get('E_t', float('nan')):>8.4f}  {m.get('E_r', float('nan')):>9.4f}  {iou}"
+            )
+    return 0
+
+
+def _render(args) -> int:
+    from dexman import datasets, render
+
+    ds = datasets.load(args.dataset)
+    out = render.render_episode(ds, args.episode, args.out, demo_frames=not args.no_demo)
+    print(f"wrote {out}")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="dexman", description=__doc__.splitlines()[0])
     sub = ap.add_subparsers(dest="command", required=True)
+    c = sub.add_parser("curate", help="demos in, a skill dataset out (the whole pipeline)")
+    c.add_argument("--videos", required=True, help="a folder of demos (searched recursively)")
+    c.add_argument("--out", required=True, help="the dataset folder (created or appended to)")
+    c.add_argument("--config", help="a JSON CurateConfig")
+    c.add_argument("--preset", default="default", choices=["default", "demo"])
+    c.add_argument("--workers", type=int, help="demos at once (default: cores / 2)")
+    c.add_argument("--executor", default="local", choices=["local", "ray"])
+    c.add_argument("--address", help="a Ray cluster's address (default: a local Ray)")
+    c.add_argument("--resume", action=argparse.BooleanOptionalAction, default=True)
+    c.add_argument("--work", help="the stage cache (default: OUT/.work)")
+    c.set_defaults(run=_curate)
+    i = sub.add_parser("inspect", help="what a skill dataset holds")
+    i.add_argument("dataset")
+    i.set_defaults(run=_inspect)
+    r = sub.add_parser("render", help="draw an episode beside its demo, as an mp4")
+    r.add_argument("dataset")
+    r.add_argument("--episode", type=int, default=0)
+    r.add_argument("--out", required=True)
+    r.add_argument("--no-demo", action="store_true", help="draw the simulation only")
+    r.set_defaults(run=_render)
     s = sub.add_parser("synth", help="write a synthetic demo with ground truth")
     s.add_argument("spec", help=f"a preset ({', '.join(PRESETS)}) or a JSON spec file")
     s.add_argument("--out", required=True)

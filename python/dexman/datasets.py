@@ -28,7 +28,7 @@ import numpy as np
 
 from dexman.errors import DexmanError, InvalidInputError
 
-__all__ = ["DatasetWriter", "SkillDataset", "load"]
+__all__ = ["DatasetError", "DatasetWriter", "SkillDataset", "check_writable", "load"]
 
 CODEBASE_VERSION = "v3.0"
 DATA_PATH = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
@@ -62,6 +62,18 @@ def _write_json(obj: Any, path: Path) -> None:
     _atomic(path, lambda p: p.write_text(json.dumps(obj, indent=2)))
 
 
+def check_writable(root: str | os.PathLike) -> None:
+    """Raises :class:`DatasetError` unless files can be created in ``root`` (made if needed)."""
+    root = Path(root)
+    try:
+        root.mkdir(parents=True, exist_ok=True)
+        probe = root / ".write_probe"
+        probe.write_text("")
+        probe.unlink()
+    except OSError as exc:
+        raise DatasetError(f"{root}: cannot write the dataset here ({exc})") from exc
+
+
 class DatasetWriter:
     """Appends episodes to a dataset folder (created, or opened to append).
 
@@ -82,13 +94,7 @@ class DatasetWriter:
         chunks_size: int = 1000,
     ) -> None:
         self.root = Path(root)
-        try:
-            self.root.mkdir(parents=True, exist_ok=True)
-            probe = self.root / ".write_probe"
-            probe.write_text("")
-            probe.unlink()
-        except OSError as exc:
-            raise DatasetError(f"{self.root}: cannot write the dataset here ({exc})") from exc
+        check_writable(self.root)
         self.fps, self.robot_type = float(fps), robot_type
         self.max_bytes, self.chunks_size = max_file_mb * 2**20, int(chunks_size)
         info = self.root / "meta" / "info.json"

@@ -79,6 +79,13 @@ class PerceptionConfig:
             raise InvalidInputError(f"scales: positive, got {self.scales}")
 
 
+def _unpack_masks(z: dict, meta: dict) -> np.ndarray | None:
+    if "masks_packed" not in z:
+        return None
+    shape = meta["mask_shape"]
+    return np.unpackbits(z["masks_packed"], axis=-1, count=shape[-1]).astype(bool).reshape(shape)
+
+
 @dataclass
 class HandObjectTrack:
     """Perceived hands and object: camera frame, plus the camera-to-simulator transform.
@@ -107,6 +114,8 @@ class HandObjectTrack:
     scale: float = 1.0
     notes: list[str] = field(default_factory=list)
     timings: dict[str, float] = field(default_factory=dict)
+    masks: np.ndarray | None = None
+    """``(T, height, width)`` bool object masks the poses were fitted to (None for mocap)."""
 
     @property
     def num_frames(self) -> int:
@@ -147,6 +156,9 @@ class HandObjectTrack:
                 "T_sim_cam",
             )
         }
+        if self.masks is not None:
+            meta["mask_shape"] = list(self.masks.shape)
+            arrays["masks_packed"] = np.packbits(self.masks, axis=-1)
         _artifacts.save(directory, "track", meta, arrays)
 
     @classmethod
@@ -168,6 +180,7 @@ class HandObjectTrack:
                 meta["scale"],
                 meta["notes"],
                 meta["timings"],
+                _unpack_masks(z, meta),
             )
         except KeyError as exc:
             raise InvalidInputError(f"{directory}: not a saved HandObjectTrack (no {exc})") from exc
@@ -788,4 +801,5 @@ def perceive(
         float(scale),
         notes,
         timings,
+        masks.astype(bool),
     )

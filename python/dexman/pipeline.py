@@ -12,7 +12,7 @@ from dexman.errors import InvalidInputError
 from dexman.perception import HandObjectTrack
 from dexman.retarget import Reference, retarget
 
-__all__ = ["scene_from_track", "task_data"]
+__all__ = ["human_keypoints", "scene_from_track", "task_data"]
 
 
 def scene_from_track(
@@ -37,22 +37,30 @@ def scene_from_track(
     return sim.Scene(sim.Table(height=track.table_height), [obj]), C
 
 
+def human_keypoints(hands: np.ndarray) -> np.ndarray:
+    """``(T, 2, 21, 3)`` human hands → ``(T, 2, 9, 3)`` at the robot's keypoints
+    (``dexman.robot.HUMAN_KEYPOINT_INDEX``: fingertips, then MCPs)."""
+    return hands[:, :, list(robot_mod.HUMAN_KEYPOINT_INDEX)]
+
+
 def task_data(
     track: HandObjectTrack,
     *,
     robot: str = "g1_shadow",
     place: bool = True,
     reference: Reference | None = None,
+    scene: tuple[sim.Scene, np.ndarray] | None = None,
     log=None,
 ):
     """The :class:`dexman.rl.task.TaskData` of a track: scene, reference and object targets.
 
     The hands are retargeted after the placement correction (unless a ``reference`` is
-    given); object targets are the corrected track poses.
+    given); object targets are the corrected track poses. ``scene`` is a result of
+    :func:`scene_from_track` to reuse.
     """
     from dexman.rl.task import TaskData
 
-    scene, C = scene_from_track(track, place=place)
+    scene, C = scene if scene is not None else scene_from_track(track, place=place)
     hands = track.hands @ C[:3, :3].T + C[:3, 3]
     if reference is None:
         reference = retarget(hands, fps=track.fps, robot=robot, log=log)
@@ -61,5 +69,4 @@ def task_data(
             f"reference: {len(reference)} frames for a {track.num_frames}-frame track"
         )
     targets = (C @ track.object_poses)[:, None]
-    kp = hands[:, :, list(robot_mod.HUMAN_KEYPOINT_INDEX)]
-    return TaskData(reference, scene, targets, kp)
+    return TaskData(reference, scene, targets, human_keypoints(hands))

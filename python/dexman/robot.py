@@ -36,6 +36,7 @@ __all__ = [
     "IkResult",
     "Keypoints",
     "Robot",
+    "RobotGeom",
     "load",
 ]
 
@@ -69,6 +70,19 @@ class Keypoints(NamedTuple):
     :data:`KEYPOINTS` order."""
     normals: np.ndarray
     """``(N, H, 9, 3)`` unit outward normals (palm side)."""
+
+
+class RobotGeom(NamedTuple):
+    """A collision/visual primitive of a body (see :meth:`Robot.geoms`)."""
+
+    body: int
+    """Index into ``body_names``."""
+    kind: str
+    """``"sphere"``, ``"capsule"``, ``"cylinder"`` or ``"box"``."""
+    size: np.ndarray
+    """``(3,)`` metres: radius; radius and half-length along z; or box half extents."""
+    pose: np.ndarray
+    """``(4, 4)`` geom-to-body."""
 
 
 class IkResult(NamedTuple):
@@ -216,6 +230,20 @@ class Robot:
         qq, single = self._q(q)
         out = self._core.fk(qq)
         return out[0] if single else out
+
+    def geoms(self) -> list[RobotGeom]:
+        """The robot's primitives in their bodies' frames (pose them with :meth:`fk`)."""
+        out = []
+        for body, kind, size, pos, (w, x, y, z) in self._core.geoms():
+            T = np.eye(4)
+            T[:3, :3] = [
+                [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+            ]
+            T[:3, 3] = pos
+            out.append(RobotGeom(body, kind, np.array(size), T))
+        return out
 
     def site_poses(self, q: Any, sites: str | list[str]) -> np.ndarray:
         """World poses ``(N, S, 4, 4)`` of the named sites."""

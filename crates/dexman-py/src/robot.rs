@@ -68,6 +68,42 @@ impl RobotModel {
         self.model.sites.iter().map(|s| s.name.clone()).collect()
     }
 
+    /// Every geom: `(body, kind, size, pos, quat_wxyz)` in the body frame, with `kind` one of
+    /// "sphere" (size: radius), "capsule"/"cylinder" (radius, half-length along z) and "box"
+    /// (half extents); metres.
+    #[allow(clippy::type_complexity)]
+    fn geoms(&self) -> Vec<(usize, &'static str, [f64; 3], [f64; 3], [f64; 4])> {
+        use dexman_sim::kinematics::GeomShape;
+        let mut out = Vec::new();
+        for (b, body) in self.model.bodies.iter().enumerate() {
+            for g in &body.geoms {
+                let (kind, size) = match g.shape {
+                    GeomShape::Sphere { radius } => ("sphere", [radius, 0.0, 0.0]),
+                    GeomShape::Capsule {
+                        radius,
+                        half_length,
+                    } => ("capsule", [radius, half_length, 0.0]),
+                    GeomShape::Cylinder {
+                        radius,
+                        half_length,
+                    } => ("cylinder", [radius, half_length, 0.0]),
+                    GeomShape::Box { half } => ("box", [half[0], half[1], half[2]]),
+                    // Not simulated either (the world builder names it); nothing to draw.
+                    GeomShape::Unsupported(_) => continue,
+                };
+                let q = g.rot.quaternion();
+                out.push((
+                    b,
+                    kind,
+                    size,
+                    [g.pos[0], g.pos[1], g.pos[2]],
+                    [q.w, q.i, q.j, q.k],
+                ));
+            }
+        }
+        out
+    }
+
     /// Parent body index of each body (-1 for a root).
     #[getter]
     fn body_parents(&self) -> Vec<i64> {

@@ -208,53 +208,71 @@ def train(
     return last
 
 
-def _episodes(task: TrackingTask, policy, deterministic: bool) -> dict:
+def _episodes(task: TrackingTask, policy, deterministic: bool, record: bool = False):
+    """Runs every environment once from frame 0; returns the metrics and, with ``record``,
+    one dict of per-frame arrays per environment (see :func:`rollouts`)."""
     obs = task.reset()
-    N = task.num_envs
-    done_at = np.full(N, -1)
+    N, T = task.num_envs, task.max_episode_length
+    length = np.zeros(N, np.int64)
     success = np.zeros(N, bool)
     pos = np.zeros(N)
     rot = np.zeros(N)
-    for _ in range(task.max_episode_length):
+    steps: list[dict] = []
+    for _ in range(T):
+        before = task.state
+        t = task.t.copy()
         if policy is None:
             act = torch.zeros(N, task.num_actions)
         else:
             act = policy.act(obs, deterministic=deterministic)
-        obs, _, done, info = task.step(act)
+        obs, rew, done, info = task.step(act)
+        if record:
+            row = {
+                "observation.state": before.q,
+                "observation.velocity": before.qd,
+                "observation.object_pose": before.object_poses,
+                "observation.wrist_pose": before.wrist_poses,
+                "observation.keypoints": before.keypoints,
+                "action": task.last_targets,
+                "next.reward": rew.numpy(),
+                "frame": t,
+            }
+            row |= {
+                k.replace("/", "."): v.numpy() for k, v in info.items() if k.startswith("reward/")
+            }
+            steps.append(row)
         ids = np.flatnonzero(done.numpy())
-        fresh = ids[done_at[ids] < 0]
+        fresh = ids[length[ids] == 0]
         if len(fresh):
             order = {int(e): k for k, e in enumerate(ids)}
             for e in fresh:
                 k = order[int(e)]
-                done_at[e] = 1
+                length[e] = int(info["episode_length"][k])
                 success[e] = bool(info["episode_success"][k])
                 pos[e] = float(info["episode_pos_error"][k])
                 rot[e] = float(info["episode_rot_error"][k])
-        if (done_at > 0).all():
+        if (length > 0).all():
             break
     ok = success
-    return {
+    metrics = {
         "success_rate": float(ok.mean()),
         "E_r": float(rot[ok].mean()) if ok.any() else None,
         "E_t": float(pos[ok].mean()) if ok.any() else None,
         "rollouts": int(N),
     }
+    if not record:
+        return metrics
+    episodes = []
+    for e in range(N):
+        L = int(length[e])
+        ep = {k: np.stack([s[k][e] for s in steps[:L]]) for k in steps[0]}
+        ep["next.done"] = np.arange(L) == L - 1
+        ep["meta"] = {"success": bool(success[e]), "E_t": float(pos[e]), "E_r": float(rot[e])}
+        episodes.append(ep)
+    return metrics, episodes
 
 
-def evaluate(
-    run_dir: str | os.PathLike,
-    rollouts: int = 10,
-    *,
-    seed: int = 0,
-    pos_noise: float = 0.005,
-    yaw_noise: float = 0.05,
-) -> dict:
-    """``rollouts`` independent rollouts from frame 0 of the trained policy (stochastic actions;
-    each with its own perturbation of the object's start: ``pos_noise`` m, ``yaw_noise`` rad)
-    and of the retargeted motion replayed with no policy. Success as §4.2; ``E_r`` (rad) and
-    ``E_t`` (m) are mean errors over the successful rollouts."""
-    run = Path(run_dir)
+def _policy_task(run: Path, rollouts: int, seed: int, pos_noise: float, yaw_noise: float):
     config = _saved_config(run)
     data = load_task(run)
     tc = dataclasses.replace(config.task, object_pos_noise=pos_noise, object_yaw_noise=yaw_noise)
@@ -264,11 +282,42 @@ def evaluate(
     if not ckpt.exists():
         raise InvalidInputError(f"{run}: no checkpoint.pt to evaluate")
     ppo.load_state_dict(torch.load(ckpt, weights_only=False))
+    return data, tc, task, ppo
+
+
+def evaluate(
+    run_dir: str | os.PathLike,
+    rollouts: int = 10,
+    *,
+    seed: int = 0,
+    pos_noise: float = 0.005,
+    yaw_noise: float = 0.05,
+    record: bool = False,
+):
+    """``rollouts`` independent rollouts from frame 0 of the trained policy (stochastic actions;
+    each with its own perturbation of the object's start: ``pos_noise`` m, ``yaw_noise`` rad)
+    and of the retargeted motion replayed with no policy. Success as §4.2; ``E_r`` (rad) and
+    ``E_t`` (m) are mean errors over the successful rollouts.
+
+    With ``record``, returns ``(metrics, episodes)``: one episode per policy rollout, per-frame
+    arrays ``(L, ...)`` with ``L`` the steps until it ended (``T - 1`` for a full one), frame
+    ``t`` holding the state *before* step ``t`` and the action applied at it —
+    ``observation.state`` / ``observation.velocity`` (L, dof) rad, rad/s;
+    ``observation.object_pose`` (L, O, 4, 4), ``observation.wrist_pose`` (L, H, 4, 4) and
+    ``observation.keypoints`` (L, H, 9, 3) in the simulator frame (m); ``action`` (L, dof) PD
+    joint targets; ``next.reward`` and each ``reward.<term>`` (L,) earned by the step;
+    ``next.done`` (L,); ``frame`` (L,) the reference frame index — plus ``"meta"``:
+    ``success``, ``E_t`` (m), ``E_r`` (rad) of that rollout.
+    """
+    run = Path(run_dir)
+    data, tc, task, ppo = _policy_task(run, rollouts, seed, pos_noise, yaw_noise)
     torch.manual_seed(seed)
-    policy = _episodes(task, ppo.model, deterministic=False)
+    out = _episodes(task, ppo.model, deterministic=False, record=record)
+    policy, episodes = out if record else (out, None)
     base = _episodes(TrackingTask(data, rollouts, seed + 1000, tc), None, deterministic=True)
-    return (
+    metrics = (
         policy
         | {f"baseline_{k}": v for k, v in base.items() if k != "rollouts"}
         | {"updates": ppo.updates}
     )
+    return (metrics, episodes) if record else metrics

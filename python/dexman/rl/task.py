@@ -238,6 +238,8 @@ class TrackingTask:
         t0 = time.perf_counter()
         self.state = self.env.step(targets)
         t1 = time.perf_counter()
+        # What this step applied and reached, kept past the resets below (for recording).
+        self.last_targets, self.last_state = targets, self.state
         self.t += 1
         rew, terms, pos_err, rot_err = self._reward()
         self.timers["sim"] += t1 - t0
