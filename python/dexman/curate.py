@@ -589,7 +589,7 @@ def curate(
         if tqdm
         else None
     )
-    emit = (lambda m: bar.write(m)) if bar else log
+    emit = bar.write if bar is not None and not bar.disable else log
 
     def finish(res: dict) -> None:
         nonlocal writer

@@ -7,7 +7,8 @@ reads: ``frames/`` (RGB PNGs), ``depth/`` (16-bit PNGs, millimetres; or overlapp
 ``depth/chunk_KKK/`` with ``depth/chunks.json``), ``masks/`` (object), ``hand_masks/``,
 ``intrinsics.json``, ``object.obj``, ``hands.npz`` (camera-frame keypoints with estimator-like
 noise), ``body.npz`` (hips and pelvis) and, with ``pose_sidecar``, ``poses.npz``. The truth is
-``truth.npz`` and the spec ``spec.json``.
+``truth.npz``, the spec ``spec.json`` and the task in words ``task.txt``. With ``video``, the
+RGB frames are ``video.mp4`` instead.
 
 Frames: the generator works in the simulator frame (z up, the person where the robot stands,
 facing +x; see :mod:`dexman.sim`) and renders through ``T_sim_cam``; every sidecar is in the
@@ -131,6 +132,10 @@ class SynthSpec:
     """Write object masks for every frame (else only the first)."""
     occluder: bool = True
     """Render the hands (they hide parts of the object)."""
+    video: bool = False
+    """Write the RGB frames as ``video.mp4`` (lossy, small) instead of ``frames/`` PNGs."""
+    dense_truth: bool = True
+    """Keep the true depth and masks of every frame in ``truth.npz`` (large)."""
     name: str = "synthetic"
     extra: dict[str, Any] = field(default_factory=dict)
 
@@ -318,6 +323,14 @@ def _trajectory(spec: SynthSpec, T0: np.ndarray):
     return poses, approach, close
 
 
+def task_text(spec: SynthSpec) -> str:
+    """What the demo shows, in words (the dataset's task string)."""
+    hands = "both hands" if spec.hands == 2 else "the right hand"
+    verb = "lift" if spec.lift > 0 else "grasp"
+    obj = spec.object if spec.object in ("box", "cylinder") else "object"
+    return f"{verb} the {obj} with {hands}"
+
+
 def generate(spec: SynthSpec, out_dir: str | os.PathLike, seed: int = 0) -> Path:
     """Writes one synthetic demo into ``out_dir`` (created; existing files are replaced) and
     returns its path. The same ``spec`` and ``seed`` give the same files."""
@@ -367,8 +380,13 @@ def generate(spec: SynthSpec, out_dir: str | os.PathLike, seed: int = 0) -> Path
     colour = rng.uniform(0.3, 1.0, 3)
     v, u = np.mgrid[0:H, 0:W]
     rays = np.stack([(u - K[0, 2]) / f, (v - K[1, 2]) / f, np.ones_like(u, float)], -1)
-    for sub in ("frames", "depth", "masks", "hand_masks"):
+    for sub in (
+        ("depth", "masks", "hand_masks")
+        if spec.video
+        else ("frames", "depth", "masks", "hand_masks")
+    ):
         (out / sub).mkdir(exist_ok=True)
+    video = None
     truth_masks = np.zeros((n, H, W), bool)
     depth_true = np.zeros((n, H, W))
     for i in range(n):
@@ -401,11 +419,21 @@ def generate(spec: SynthSpec, out_dir: str | os.PathLike, seed: int = 0) -> Path
         mask = which == 1
         truth_masks[i] = mask
         depth_true[i] = depth
-        cv2.imwrite(str(out / "frames" / f"{i:06d}.png"), (img[..., ::-1] * 255).astype(np.uint8))
+        bgr = (img[..., ::-1] * 255).astype(np.uint8)
+        if spec.video:
+            if video is None:
+                fourcc = cv2.VideoWriter_fourcc(*"mp4v")
+                video = cv2.VideoWriter(str(out / "video.mp4"), fourcc, spec.fps, (W, H))
+            video.write(bgr)
+        else:
+            cv2.imwrite(str(out / "frames" / f"{i:06d}.png"), bgr)
         if spec.masks or i == 0:
             cv2.imwrite(str(out / "masks" / f"{i:06d}.png"), mask.astype(np.uint8) * 255)
         cv2.imwrite(str(out / "hand_masks" / f"{i:06d}.png"), (which == 2).astype(np.uint8) * 255)
+    if video is not None:
+        video.release()
     _write_depth(out, spec, depth_true, rng)
+    (out / "task.txt").write_text(task_text(spec) + "\n")
     # Sidecars in the camera frame.
     noisy = hands_cam + rng.normal(0, spec.hand_jitter, hands_cam.shape)
     valid = ~np.isnan(hands_cam).any(axis=-1).any(axis=-1)
@@ -443,8 +471,11 @@ def generate(spec: SynthSpec, out_dir: str | os.PathLike, seed: int = 0) -> Path
         table_height=spec.table_height,
         hips_sim=hips_sim,
         pelvis_sim=HUMAN_PELVIS,
-        masks=np.packbits(truth_masks, axis=-1),
-        depth=depth_true.astype(np.float32),
+        **(
+            dict(masks=np.packbits(truth_masks, axis=-1), depth=depth_true.astype(np.float32))
+            if spec.dense_truth
+            else {}
+        ),
     )
     spec_dict = asdict(spec)
     spec_dict["seed"] = seed
