@@ -40,8 +40,15 @@ format: $(STAMP)
 	cargo fmt --all
 	$(VENV)/bin/ruff format python tests benchmarks tools
 
-demo:
-	@echo "make demo arrives with the curation engine (dexman curate); nothing to run yet."
+# The whole pipeline on the bundled sample demos; `make demo DEMO_OUT=dir` picks the folder.
+DEMO_OUT ?= demo_dataset
+demo: $(STAMP)
+	$(VENV)/bin/dexman curate --videos datasets/samples --out $(DEMO_OUT) --preset demo
+	@echo ""
+	@echo "The skill dataset is in $(DEMO_OUT)/ (LeRobot v3.0; report.json has the per-demo summary)."
+	@echo "Load it in Python ($(VENV)/bin/python):"
+	@echo "    from dexman import datasets"
+	@echo "    ds = datasets.load('$(DEMO_OUT)'); print(ds.info['total_episodes'], ds.tasks)"
 
 clean:
 	rm -rf $(VENV) target python/dexman/*.so

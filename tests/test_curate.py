@@ -237,3 +237,20 @@ def test_the_ray_executor(tmp_path, demo_src):
     finally:
         ray.shutdown()
     assert report["rows"][0]["error"] is None and len(datasets.load(out)) == report["episodes"]
+
+
+def test_the_bundled_samples_regenerate_from_their_specs(tmp_path):
+    samples = Path(__file__).parent.parent / "datasets" / "samples"
+    spec = samples / "box_lift" / "spec.json"
+    assert run_cli("synth", spec, "--out", tmp_path / "again") == 0
+    for name in ("hands.npz", "body.npz"):
+        with np.load(samples / "box_lift" / name) as a, np.load(tmp_path / "again" / name) as b:
+            for k in a.files:
+                np.testing.assert_array_equal(a[k], b[k])
+    assert (tmp_path / "again" / "task.txt").read_text() == "lift the box with the right hand\n"
+    import cv2
+
+    for f in ("depth/000030.png", "masks/000030.png"):
+        a = cv2.imread(str(samples / "box_lift" / f), cv2.IMREAD_UNCHANGED)
+        b = cv2.imread(str(tmp_path / "again" / f), cv2.IMREAD_UNCHANGED)
+        np.testing.assert_array_equal(a, b)

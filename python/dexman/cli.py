@@ -29,14 +29,17 @@ PRESETS = {
 def _synth(args) -> int:
     from dexman.sources import synthetic
 
+    seed = args.seed
     if args.spec in PRESETS:
         spec = synthetic.SynthSpec(**PRESETS[args.spec])
     else:
         spec = synthetic.SynthSpec.from_json(args.spec)
+        if seed is None:  # a demo's spec.json records the seed it was written with
+            seed = json.loads(Path(args.spec).read_text()).get("seed", 0)
     if args.frames:
         spec.frames = args.frames
         spec.__post_init__()
-    out = synthetic.generate(spec, args.out, seed=args.seed)
+    out = synthetic.generate(spec, args.out, seed=seed or 0)
     print(f"wrote {spec.frames} frames of {spec.name!r} to {out}")
     return 0
 
@@ -225,7 +228,7 @@ def main(argv: list[str] | None = None) -> int:
     s = sub.add_parser("synth", help="write a synthetic demo with ground truth")
     s.add_argument("spec", help=f"a preset ({', '.join(PRESETS)}) or a JSON spec file")
     s.add_argument("--out", required=True)
-    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--seed", type=int, default=None, help="default: the spec's, else 0")
     s.add_argument("--frames", type=int, default=None)
     s.set_defaults(run=_synth)
     p = sub.add_parser("perceive", help="hand and object tracks of a demo")

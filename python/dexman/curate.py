@@ -85,7 +85,7 @@ class CurateConfig:
 PRESETS = {
     "default": CurateConfig(),
     # The bundled samples in minutes on two cores (``make demo``).
-    "demo": CurateConfig(train=TrainConfig(num_envs=64, updates=80)),
+    "demo": CurateConfig(train=TrainConfig(num_envs=64, updates=60)),
 }
 
 

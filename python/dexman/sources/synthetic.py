@@ -165,6 +165,7 @@ class SynthSpec:
             data = json.loads(Path(path).read_text())
         except (OSError, ValueError) as exc:
             raise InvalidInputError(f"{path}: not a readable JSON spec ({exc})") from exc
+        data.pop("seed", None)  # the seed a demo was written with (``spec.json``), not a field
         for k in (
             "size",
             "object_xy",
