@@ -34,7 +34,7 @@ class TrainConfig:
     """Run settings; RL hyper-parameters in ``ppo``, task settings in ``task``."""
 
     num_envs: int = 64
-    updates: int = 150
+    updates: int = 300
     seed: int = 0
     checkpoint_every: int = 10
     ppo: PPOConfig = field(default_factory=PPOConfig)

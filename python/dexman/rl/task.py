@@ -61,13 +61,23 @@ class TaskConfig:
     """End an episode early when the object is this far from its target. Near the 3 cm success
     bound: with 8 cm the one-hand lift learned to follow within 4–7 cm, with 4 cm within
     2–3 cm, in the same 300 updates."""
+    terminate_rotation: float = 0.6
+    """End an episode early when the object is turned this far (rad) from its target; the
+    rotational twin of ``terminate_distance``, near the 0.5 rad success bound. Without it the
+    one-hand lift kept the box within 3 cm but set it down turned by 0.55–0.8 rad."""
     object_pos_noise: float = 0.0
     """Horizontal start perturbation of the object (std, m) at each reset."""
     object_yaw_noise: float = 0.0
     rewards: R.RewardConfig = field(default_factory=R.RewardConfig)
 
     def __post_init__(self) -> None:
-        for k in ("action_pos", "action_rot", "action_joint", "terminate_distance"):
+        for k in (
+            "action_pos",
+            "action_rot",
+            "action_joint",
+            "terminate_distance",
+            "terminate_rotation",
+        ):
             v = getattr(self, k)
             if not (math.isfinite(v) and v > 0):
                 raise InvalidInputError(f"{k}: must be positive, got {v}")
@@ -247,7 +257,11 @@ class TrackingTask:
         self.err_pos += pos_err
         self.err_rot += rot_err
         self.ok &= (pos_err < SUCCESS_POS) & (rot_err < SUCCESS_ROT)
-        done = (self.t >= self.max_episode_length) | (pos_err > self.cfg.terminate_distance)
+        done = (
+            (self.t >= self.max_episode_length)
+            | (pos_err > self.cfg.terminate_distance)
+            | (rot_err > self.cfg.terminate_rotation)
+        )
         info = {f"reward/{k}": torch.tensor(v, dtype=torch.float32) for k, v in terms.items()}
         ids = np.flatnonzero(done)
         if len(ids):
