@@ -90,6 +90,8 @@ def test_curate_writes_a_dataset_and_skips_it_on_a_rerun(tmp_path, demo_src, cap
     assert 0.2 < m["mask_iou"] <= 1.0 and m["E_t"] < 0.03
     assert (out / m["object_mesh"]).exists() and m["dexman_version"]
     assert ds.tasks == ["grasp the box with the right hand"]
+    names = ds.info["features"]["observation.state"]["names"]
+    assert len(names) == 58 and names[0] == "left_shoulder_pitch_joint"
 
     # The rerun finds the episodes and skips the demo; nothing is written twice.
     assert run_cli("curate", "--videos", videos, "--out", out, "--config", cfg) == 0

@@ -285,6 +285,7 @@ def process_demo(
         pipeline.human_keypoints(track.hands @ C[:3, :3].T + C[:3, 3]) if out["episodes"] else None
     )
     out["reference_q"] = reference.q
+    out["joint_names"] = list(reference.joint_names)
     out["targets"] = C @ track.object_poses
     out["seconds"] = time.perf_counter() - started
     return out
@@ -437,7 +438,10 @@ def _write_episodes(writer, res: dict, cfg_hash: str, cfg: CurateConfig) -> list
             "seed": cfg.seed,
             "dexman_version": __version__,
         }
-        written.append(writer.add_episode(frames, res["task"], meta))
+        joints = res["joint_names"]
+        names = {k: joints for k in ("observation.state", "observation.velocity", "action")}
+        names["reference.q"] = joints
+        written.append(writer.add_episode(frames, res["task"], meta, names))
     return written
 
 

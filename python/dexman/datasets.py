@@ -117,7 +117,11 @@ class DatasetWriter:
     # ------------------------------------------------------------------ episodes
 
     def add_episode(
-        self, frames: dict[str, np.ndarray], task: str, metadata: dict[str, Any] | None = None
+        self,
+        frames: dict[str, np.ndarray],
+        task: str,
+        metadata: dict[str, Any] | None = None,
+        names: dict[str, list[str]] | None = None,
     ) -> int:
         """Appends one episode; returns its index.
 
@@ -126,6 +130,8 @@ class DatasetWriter:
                 ``action``); all of length ``L``. Float arrays are stored as float32.
             task: the task string (one ``task_index`` per distinct string).
             metadata: JSON-able episode metadata (demo id, metrics, seed, ...).
+            names: per feature, the names of its last axis (e.g. joint names), recorded in
+                ``info.json`` as LeRobot does.
         """
         import pyarrow as pa
         import pyarrow.parquet as pq
@@ -146,8 +152,9 @@ class DatasetWriter:
                 if not np.isfinite(a).all():
                     raise InvalidInputError(f"frames[{k!r}]: contains NaN or inf")
             arrays[k] = a
+        names = names or {}
         features = {
-            k: {"dtype": str(a.dtype), "shape": list(a.shape[1:]) or [1], "names": None}
+            k: {"dtype": str(a.dtype), "shape": list(a.shape[1:]) or [1], "names": names.get(k)}
             for k, a in arrays.items()
         }
         if self.info is not None:

@@ -1,0 +1,54 @@
+"""Trains and evaluates residual policies on demos with several contact terms at one budget
+(the direction of DexMan Tab. 3), and prints one JSON object with the results.
+
+    python tools/rl_study.py datasets/samples/box_lift --contact dexman none --out runs/study
+
+Each (demo, contact term) is a run folder under ``--out``; a finished run is evaluated again
+without retraining, an interrupted one resumes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+from pathlib import Path
+
+from dexman import perception, pipeline
+from dexman.rl import runs
+from dexman.sources import load_demo
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("demos", nargs="+")
+    ap.add_argument("--contact", nargs="+", default=["dexman", "none"])
+    ap.add_argument("--updates", type=int, default=runs.TrainConfig().updates)
+    ap.add_argument("--num-envs", type=int, default=runs.TrainConfig().num_envs)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--rollouts", type=int, default=10)
+    ap.add_argument("--out", required=True)
+    args = ap.parse_args()
+    results = []
+    for demo in args.demos:
+        name = Path(demo).name
+        track = perception.perceive(load_demo(demo))
+        data = pipeline.task_data(track)
+        for contact in args.contact:
+            base = runs.TrainConfig(num_envs=args.num_envs, updates=args.updates, seed=args.seed)
+            rewards = dataclasses.replace(base.task.rewards, contact=contact)
+            cfg = dataclasses.replace(base, task=dataclasses.replace(base.task, rewards=rewards))
+            run = Path(args.out) / f"{name}-{contact}"
+            runs.train(data, run, cfg, resume=True, log=lambda m: None)
+            log = [json.loads(x) for x in (run / "log.jsonl").read_text().splitlines() if x]
+            steps = cfg.ppo.horizon * cfg.num_envs
+            seconds = sum(steps / r["env_steps_per_s"] for r in log)  # over all sessions
+            res = runs.evaluate(run, args.rollouts, seed=args.seed)
+            row = {"demo": name, "contact": contact, "train_seconds": seconds} | res
+            print(json.dumps(row), flush=True)
+            results.append(row)
+    print(json.dumps({"updates": args.updates, "num_envs": args.num_envs, "results": results}))
+
+
+if __name__ == "__main__":
+    main()
