@@ -256,3 +256,27 @@ def test_the_bundled_samples_regenerate_from_their_specs(tmp_path):
         a = cv2.imread(str(samples / "box_lift" / f), cv2.IMREAD_UNCHANGED)
         b = cv2.imread(str(tmp_path / "again" / f), cv2.IMREAD_UNCHANGED)
         np.testing.assert_array_equal(a, b)
+
+
+def test_a_run_stopped_between_two_episodes_of_a_demo_completes_it(tmp_path, demo_src):
+    videos = videos_with(tmp_path, demo_src)
+    out, cfg = tmp_path / "ds", curate.CurateConfig.from_dict(CONFIG)
+    real = datasets.DatasetWriter.add_episode
+    calls = []
+
+    def stop_at_second(self, *a, **k):
+        calls.append(1)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        return real(self, *a, **k)
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(datasets.DatasetWriter, "add_episode", stop_at_second)
+        with pytest.raises(KeyboardInterrupt):
+            curate.curate(videos, out, cfg, log=lambda m: None)
+    assert len(datasets.load(out)) == 1
+    report = curate.curate(videos, out, cfg, log=lambda m: None)
+    ds = datasets.load(out)
+    rollouts = [json.loads(e["meta"])["rollout"] for e in ds.episodes]
+    assert sorted(rollouts) == list(range(report["rows"][0]["episodes"] + 1))
+    assert len(ds) == round(report["rows"][0]["success_rate"] * CONFIG["rollouts"]) >= 2

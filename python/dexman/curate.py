@@ -244,6 +244,7 @@ def process_demo(
                     ious = [e["meta"]["mask_iou"] for e in kept]
                     ious = [v for v in ious if v is not None]
                     metrics["mask_iou"] = float(np.mean(ious)) if ious else None
+                    metrics["episodes"] = len(kept)
                     metrics["mask_iou_perception"] = _mask_iou(
                         track, C, C @ track.object_poses, np.arange(track.num_frames)
                     )
@@ -394,20 +395,23 @@ def _run_ray(jobs, workers: int, threads: int, address: str | None, emit, finish
 # --------------------------------------------------------------------------- the run
 
 
-def _existing(writer) -> dict[tuple[str, str], int]:
-    """Episodes already in the dataset by ``(demo, config hash)``."""
-    out: dict[tuple[str, str], int] = {}
+def _existing(writer) -> dict[tuple[str, str], set[int]]:
+    """Rollouts already in the dataset by ``(demo, config hash)``."""
+    out: dict[tuple[str, str], set[int]] = {}
     for e in writer.episodes:
         m = json.loads(e["meta"])
-        key = (m.get("demo"), m.get("config_hash"))
-        out[key] = out.get(key, 0) + 1
+        out.setdefault((m.get("demo"), m.get("config_hash")), set()).add(m.get("rollout"))
     return out
 
 
-def _write_episodes(writer, res: dict, cfg_hash: str, cfg: CurateConfig) -> list[int]:
+def _write_episodes(
+    writer, res: dict, cfg_hash: str, cfg: CurateConfig, present: set[int]
+) -> list[int]:
+    """Appends the demo's successful rollouts that are not ``present`` yet (a run killed
+    between two episodes of a demo leaves some); returns their episode indices."""
     from dexman import __version__
 
-    if not res["episodes"]:
+    if all(k in present for k in range(len(res["episodes"]))):
         return []
     V, F = res["mesh"]
     asset = f"assets/{res['demo']}.obj"
@@ -416,6 +420,8 @@ def _write_episodes(writer, res: dict, cfg_hash: str, cfg: CurateConfig) -> list
     _atomic_bytes(writer.root / asset, ("\n".join(lines) + "\n").encode())
     written = []
     for k, e in enumerate(res["episodes"]):
+        if k in present:
+            continue
         fr = e["frame"]
         frames = {k2: v for k2, v in e.items() if k2 not in ("meta", "frame")}
         frames["reference.q"] = res["reference_q"][fr]
@@ -573,12 +579,13 @@ def curate(
     started = time.perf_counter()
     todo = []
     for j in jobs:
-        if (j["name"], cfg_hash) in done_before and resume:
-            metrics = Path(j["work"]) / "metrics.json"
-            m = json.loads(metrics.read_text()) if metrics.exists() else {}
+        present = done_before.get((j["name"], cfg_hash), set())
+        metrics = Path(j["work"]) / "metrics.json"
+        m = json.loads(metrics.read_text()) if metrics.exists() else {}
+        if resume and present and len(present) == m.get("episodes"):
             res = {"demo": j["name"], "source": j["path"], "stage": "evaluate", "error": None,
                    "times": {}, "metrics": m, "episodes": []}  # fmt: skip
-            rows.append(_row(res, 0.0, done_before[(j["name"], cfg_hash)]))
+            rows.append(_row(res, 0.0, len(present)))
             log(f"{j['name']}: already in the dataset, skipped")
         else:
             todo.append(j)
@@ -602,7 +609,8 @@ def curate(
             try:
                 if writer is None:
                     writer = DatasetWriter(out, fps=res["fps"])
-                written = _write_episodes(writer, res, cfg_hash, cfg)
+                present = done_before.get((res["demo"], cfg_hash), set())
+                written = _write_episodes(writer, res, cfg_hash, cfg, present)
             except (OSError, DexmanError) as exc:
                 res["error"] = f"writing the dataset: {exc}"
                 emit(f"{res['demo']}: {res['error']}")
