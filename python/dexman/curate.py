@@ -282,6 +282,7 @@ def process_demo(
         }
     out["mesh"] = (track.vertices, track.faces)
     out["robot_base"] = scene.robot_base.tolist()
+    out["table"] = dataclasses.asdict(scene.table)
     out["human_keypoints"] = (
         pipeline.human_keypoints(track.hands @ C[:3, :3].T + C[:3, 3]) if out["episodes"] else None
     )
@@ -440,6 +441,7 @@ def _write_episodes(
             "mask_iou": e["meta"].get("mask_iou"),
             "camera": res["camera"],
             "robot_base": res["robot_base"],
+            "table": res["table"],
             "config_hash": cfg_hash,
             "seed": cfg.seed,
             "dexman_version": __version__,

@@ -15,6 +15,7 @@ from dexman.errors import InvalidInputError
 __all__ = ["RobotMesh", "default_camera", "render_episode", "shade"]
 
 ROBOT_RGB = np.array([0.72, 0.74, 0.78])
+TABLE_RGB = np.array([0.55, 0.42, 0.30])
 OBJECT_RGB = np.array([0.95, 0.55, 0.15])
 
 
@@ -131,6 +132,13 @@ def render_episode(
     base = np.asarray(meta.get("robot_base")) if meta.get("robot_base") is not None else None
     rm = RobotMesh(robot)
     ov, of = np.asarray(obj.vertices), np.asarray(obj.faces)
+    table = meta.get("table")
+    td = tmask = None
+    if table:  # static: drawn once
+        box = trimesh.creation.box(extents=[*table["size"], table["thickness"]])
+        Tt = np.eye(4)
+        Tt[:3, 3] = [*table["center"], table["height"] - table["thickness"] / 2]
+        td, tmask = geom.rasterize(box.vertices, box.faces, T_cam_world @ Tt, K, H, W)
     width = 2 * W if frames is not None else W
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -153,6 +161,11 @@ def render_episode(
             obj_front = omask_all & ~robot_front
             depth = np.where(robot_front, rd, od_all)
             lam = shade(np.where(depth > 0, depth, 1.0), K)[..., None]
+            if tmask is not None:
+                table_front = tmask & ((depth == 0) | (td < depth))
+                img[table_front] = TABLE_RGB * shade(np.where(tmask, td, 1.0), K)[table_front, None]
+                robot_front &= ~table_front
+                obj_front &= ~table_front
             img[robot_front] = (ROBOT_RGB * lam)[robot_front]
             img[obj_front] = (OBJECT_RGB * lam)[obj_front]
             sim_bgr = (img[..., ::-1] * 255).astype(np.uint8)
