@@ -27,6 +27,7 @@ def main() -> None:
     ap.add_argument("--num-envs", type=int, default=runs.TrainConfig().num_envs)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--rollouts", type=int, default=10)
+    ap.add_argument("--hold", type=int, default=None, help="TaskConfig.hold_steps")
     ap.add_argument("--out", required=True)
     args = ap.parse_args()
     results = []
@@ -37,8 +38,11 @@ def main() -> None:
         for contact in args.contact:
             base = runs.TrainConfig(num_envs=args.num_envs, updates=args.updates, seed=args.seed)
             rewards = dataclasses.replace(base.task.rewards, contact=contact)
-            cfg = dataclasses.replace(base, task=dataclasses.replace(base.task, rewards=rewards))
-            run = Path(args.out) / f"{name}-{contact}"
+            task = dataclasses.replace(base.task, rewards=rewards)
+            if args.hold is not None:
+                task = dataclasses.replace(task, hold_steps=args.hold)
+            cfg = dataclasses.replace(base, task=task)
+            run = Path(args.out) / f"{name}-{contact}-hold{task.hold_steps}"
             runs.train(data, run, cfg, resume=True, log=lambda m: None)
             log = [json.loads(x) for x in (run / "log.jsonl").read_text().splitlines() if x]
             steps = cfg.ppo.horizon * cfg.num_envs

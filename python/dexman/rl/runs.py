@@ -275,7 +275,9 @@ def _episodes(task: TrackingTask, policy, deterministic: bool, record: bool = Fa
 def _policy_task(run: Path, rollouts: int, seed: int, pos_noise: float, yaw_noise: float):
     config = _saved_config(run)
     data = load_task(run)
-    tc = dataclasses.replace(config.task, object_pos_noise=pos_noise, object_yaw_noise=yaw_noise)
+    tc = dataclasses.replace(
+        config.task, object_pos_noise=pos_noise, object_yaw_noise=yaw_noise, hold_steps=0
+    )
     task = TrackingTask(data, rollouts, seed + 1000, tc)
     ppo = PPO(task, config.ppo, seed)
     ckpt = run / "checkpoint.pt"

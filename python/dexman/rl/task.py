@@ -65,12 +65,19 @@ class TaskConfig:
     """End an episode early when the object is turned this far (rad) from its target; the
     rotational twin of ``terminate_distance``, near the 0.5 rad success bound. Without it the
     one-hand lift kept the box within 3 cm but set it down turned by 0.55–0.8 rad."""
+    hold_steps: int = 0
+    """Training episodes go on this many control steps past the reference's last frame, the
+    targets held there: the object must stay where it was put, so letting go cleanly pays
+    (otherwise a failure in the last few frames costs the policy almost nothing).
+    :func:`dexman.rl.runs.evaluate` scores the reference's frames only."""
     object_pos_noise: float = 0.0
     """Horizontal start perturbation of the object (std, m) at each reset."""
     object_yaw_noise: float = 0.0
     rewards: R.RewardConfig = field(default_factory=R.RewardConfig)
 
     def __post_init__(self) -> None:
+        if not (isinstance(self.hold_steps, int) and self.hold_steps >= 0):
+            raise InvalidInputError(f"hold_steps: an integer >= 0, got {self.hold_steps!r}")
         for k in (
             "action_pos",
             "action_rot",
@@ -144,7 +151,7 @@ class TrackingTask:
         self.robot = robot or robot_mod.load(data.scene.robot)
         ref = data.reference
         self.num_envs = int(num_envs)
-        self.max_episode_length = len(ref) - 1
+        self.max_episode_length = len(ref) - 1 + cfg.hold_steps
         self.hands = self.robot.hands
         self.fingers = [self.robot.finger_joints(h) for h in self.hands]
         self.finger_all = np.concatenate(self.fingers)
