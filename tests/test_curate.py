@@ -173,6 +173,8 @@ def test_bad_command_lines_fail_clearly(tmp_path, demo_src, capsys):
     blocker.write_text("")
     assert run_cli("curate", "--videos", videos, "--out", blocker / "ds") == 2
     assert "cannot write the dataset" in capsys.readouterr().err
+    assert run_cli("curate", "--videos", videos, "--out", tmp_path / "d", "--config", blocker) == 2
+    assert "not a readable JSON config" in capsys.readouterr().err
     assert run_cli("inspect", tmp_path / "empty") == 2
     assert "not a dataset" in capsys.readouterr().err
 

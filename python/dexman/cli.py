@@ -26,6 +26,16 @@ PRESETS = {
 }
 
 
+def _config(args, presets: dict, kind):
+    """``--config F`` (a JSON ``kind``) if given, else the ``--preset``."""
+    if not args.config:
+        return presets[args.preset]
+    try:
+        return kind.from_dict(json.loads(Path(args.config).read_text()))
+    except (OSError, ValueError) as exc:
+        raise DexmanError(f"{args.config}: not a readable JSON config ({exc})") from exc
+
+
 def _synth(args) -> int:
     from dexman.sources import synthetic
 
@@ -94,12 +104,7 @@ def _train(args) -> int:
     from dexman.rl import runs as rl_train
 
     src, out = Path(args.source), Path(args.out)
-    base = rl_train.PRESETS[args.preset]
-    if args.config:
-        try:
-            base = rl_train.TrainConfig.from_dict(json.loads(Path(args.config).read_text()))
-        except (OSError, ValueError) as exc:
-            raise DexmanError(f"{args.config}: not a readable JSON config ({exc})") from exc
+    base = _config(args, rl_train.PRESETS, rl_train.TrainConfig)
     changes = {
         k: v
         for k, v in (("num_envs", args.num_envs), ("updates", args.updates), ("seed", args.seed))
@@ -131,12 +136,7 @@ def _evaluate(args) -> int:
 def _curate(args) -> int:
     from dexman import curate
 
-    cfg = curate.PRESETS[args.preset]
-    if args.config:
-        try:
-            cfg = curate.CurateConfig.from_dict(json.loads(Path(args.config).read_text()))
-        except (OSError, ValueError) as exc:
-            raise DexmanError(f"{args.config}: not a readable JSON config ({exc})") from exc
+    cfg = _config(args, curate.PRESETS, curate.CurateConfig)
     try:
         report = curate.curate(
             args.videos,
