@@ -87,7 +87,8 @@ def test_the_task_honours_its_contract(data, contact):
     task = TrackingTask(data, num_envs=3, config=cfg)
     obs = task.reset()
     assert obs.shape == (3, task.num_obs) and obs.dtype == torch.float32
-    assert task.num_actions == 2 * 6 + 44 and task.max_episode_length == 23
+    # The reference's 23 steps, then the hold at its last frame.
+    assert task.num_actions == 2 * 6 + 44 and task.max_episode_length == 23 + cfg.hold_steps
     total = 0
     for _ in range(task.max_episode_length):
         obs, rew, done, info = task.step(torch.zeros(3, task.num_actions))
@@ -95,10 +96,22 @@ def test_the_task_honours_its_contract(data, contact):
         assert ("reward/contact" in info) == (contact != "none")
         total += int(done.sum())
         if "episode_success" in info:
-            assert info["episode_length"].max() <= 23
+            assert info["episode_length"].max() <= task.max_episode_length
     assert total >= 3  # every episode ended once
     with pytest.raises(InvalidInputError):
         task.step(torch.zeros(2, task.num_actions))
+
+
+def test_the_hold_keeps_the_last_targets(data):
+    task = TrackingTask(data, num_envs=1, config=TaskConfig(hold_steps=4))
+    assert TrackingTask(data, num_envs=1, config=TaskConfig(hold_steps=0)).max_episode_length == 23
+    task.reset()
+    task.t[:] = task.max_episode_length - 1  # inside the hold
+    last = data.targets[-1, 0, :3, 3]
+    obs = task._obs().numpy()[0]
+    assert any(np.allclose(obs[i : i + 3], last, atol=1e-6) for i in range(len(obs) - 2))
+    with pytest.raises(InvalidInputError):
+        TaskConfig(hold_steps=-1)
 
 
 def test_zero_actions_follow_the_reference(data):

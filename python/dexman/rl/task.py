@@ -65,14 +65,16 @@ class TaskConfig:
     """End an episode early when the object is turned this far (rad) from its target; the
     rotational twin of ``terminate_distance``, near the 0.5 rad success bound. Without it the
     one-hand lift kept the box within 3 cm but set it down turned by 0.55–0.8 rad."""
-    hold_steps: int = 0
+    hold_steps: int = 10
     """Training episodes go on this many control steps past the reference's last frame, the
     targets held there: the object must stay where it was put, so letting go cleanly pays
     (otherwise a failure in the last few frames costs the policy almost nothing).
     :func:`dexman.rl.runs.evaluate` scores the reference's frames only."""
-    object_pos_noise: float = 0.0
-    """Horizontal start perturbation of the object (std, m) at each reset."""
-    object_yaw_noise: float = 0.0
+    object_pos_noise: float = 0.005
+    """Horizontal start perturbation of the object (std, m) at each reset; the same as
+    :func:`dexman.rl.runs.evaluate` applies. A box-lift policy trained without it succeeded in
+    8 of 10 unperturbed rollouts but 3 of 10 perturbed ones."""
+    object_yaw_noise: float = 0.05
     rewards: R.RewardConfig = field(default_factory=R.RewardConfig)
 
     def __post_init__(self) -> None:
