@@ -205,13 +205,15 @@ def test_kill_9_and_ctrl_c_then_resume(tmp_path, demo_src):
     p.wait()
     first = len(datasets.load(out))
     assert first >= 1
-    # Ctrl-C (SIGINT to the process group, as a terminal sends it) during the next run.
-    p = _dexman(*cmd)
-    time.sleep(8)
+    # Ctrl-C (SIGINT to the process group, as a terminal sends it) during the next run, once
+    # a demo the killed run never reached is perceived (its training comes next).
+    p = _dexman(*cmd, env=os.environ | {"PYTHONUNBUFFERED": "1"})
+    for line in p.stdout:
+        if ": perceive done" in line:
+            break
     os.killpg(p.pid, signal.SIGINT)
     _, err = p.communicate(timeout=120)
-    if p.returncode != 0:  # it may have finished before the signal
-        assert p.returncode == 130 and "interrupted" in err
+    assert p.returncode == 130 and "interrupted" in err
     assert len(datasets.load(out)) >= first
     # The resumed run completes the rest; nothing is doubled.
     p = _dexman(*cmd)

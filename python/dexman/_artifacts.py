@@ -14,6 +14,21 @@ import numpy as np
 from dexman.errors import InvalidInputError
 
 
+def atomic_write(path: str | os.PathLike, write) -> None:
+    """Calls ``write(tmp)`` on a temporary path beside ``path`` (parents made), then renames
+    it over ``path``; on any error the temporary file is removed and nothing is replaced."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.NamedTemporaryFile(dir=path.parent, suffix=".tmp", delete=False) as f:
+        tmp = Path(f.name)
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
 def save(directory: str | os.PathLike, stem: str, meta: dict[str, Any],
          arrays: dict[str, np.ndarray]) -> None:  # fmt: skip
     """Writes ``<stem>.npz`` then ``<stem>.json`` into ``directory`` (created if needed)."""

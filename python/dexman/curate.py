@@ -24,7 +24,6 @@ import queue
 import shutil
 import signal
 import sys
-import tempfile
 import time
 import traceback
 from dataclasses import dataclass, field
@@ -33,6 +32,7 @@ from typing import Any
 
 import numpy as np
 
+from dexman._artifacts import atomic_write
 from dexman.errors import DexmanError, InvalidInputError
 from dexman.perception import PerceptionConfig
 from dexman.rl.runs import TrainConfig
@@ -99,10 +99,7 @@ def demo_id(path: Path, root: Path) -> str:
 
 
 def _atomic_bytes(path: Path, data: bytes) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with tempfile.NamedTemporaryFile(dir=path.parent, suffix=".tmp", delete=False) as f:
-        f.write(data)
-    os.replace(f.name, path)
+    atomic_write(path, lambda p: p.write_bytes(data))
 
 
 def _fault(name: str, stage: str) -> None:
@@ -220,10 +217,10 @@ def process_demo(
                     np.save(wd / "scene" / "correction.npy", C)
                 scene = sim.Scene.load(wd / "scene")
                 C = np.load(wd / "scene" / "correction.npy")
+                hands = track.hands @ C[:3, :3].T + C[:3, 3]  # the placed scene's frame
             elif stage == "retarget":
                 if not cached:
                     _fault(name, stage)
-                    hands = track.hands @ C[:3, :3].T + C[:3, 3]
                     retarget(hands, fps=track.fps, robot=cfg.robot).save(wd / "reference")
                 reference = Reference.load(wd / "reference")
             elif stage == "train":
@@ -252,10 +249,11 @@ def process_demo(
                     _atomic_bytes(wd / "metrics.json", json.dumps(metrics).encode())
                 out["metrics"] = json.loads((wd / "metrics.json").read_text())
                 out["episodes"] = pickle.loads((wd / "episodes.pkl").read_bytes())
-            dt = time.perf_counter() - t0
-            if not cached:
-                _atomic_bytes(done, json.dumps({"seconds": dt}).encode())
-            secs = json.loads(done.read_text())["seconds"]
+            if cached:
+                secs = json.loads(done.read_text())["seconds"]
+            else:
+                secs = time.perf_counter() - t0
+                _atomic_bytes(done, json.dumps({"seconds": secs}).encode())
             out["times"][stage] = secs
             out["stage"] = stage
             say(f"{name}: {stage} {'cached' if cached else 'done'} ({secs:.1f} s)")
@@ -283,9 +281,7 @@ def process_demo(
     out["mesh"] = (track.vertices, track.faces)
     out["robot_base"] = scene.robot_base.tolist()
     out["table"] = dataclasses.asdict(scene.table)
-    out["human_keypoints"] = (
-        pipeline.human_keypoints(track.hands @ C[:3, :3].T + C[:3, 3]) if out["episodes"] else None
-    )
+    out["human_keypoints"] = pipeline.human_keypoints(hands)
     out["reference_q"] = reference.q
     out["joint_names"] = list(reference.joint_names)
     out["targets"] = C @ track.object_poses
@@ -298,9 +294,8 @@ def process_demo(
 
 def _worker(path, name, work, config, threads, q) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C
-    res = process_demo(path, name, work, config, threads, say=lambda m: q.put(("line", m)))
+    res = process_demo(path, name, work, config, threads, say=q.put)
     _atomic_bytes(Path(work) / "result.pkl", pickle.dumps(res))
-    q.put(("done", name))
 
 
 def _run_local(jobs, workers: int, threads: int, emit, finish) -> None:
@@ -322,9 +317,7 @@ def _run_local(jobs, workers: int, threads: int, emit, finish) -> None:
                 job["launched"] = time.perf_counter()
                 running[job["name"]] = (p, job)
             try:
-                kind, msg = q.get(timeout=0.5)
-                if kind == "line":
-                    emit(msg)
+                emit(q.get(timeout=0.5))
             except queue.Empty:
                 pass
             for name, (p, job) in list(running.items()):
@@ -414,11 +407,11 @@ def _write_episodes(
 
     if all(k in present for k in range(len(res["episodes"]))):
         return []
-    V, F = res["mesh"]
+    import trimesh
+
     asset = f"assets/{res['demo']}.obj"
-    lines = [f"v {x:.6f} {y:.6f} {z:.6f}" for x, y, z in V]
-    lines += [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in F]
-    _atomic_bytes(writer.root / asset, ("\n".join(lines) + "\n").encode())
+    obj = trimesh.Trimesh(*res["mesh"], process=False).export(file_type="obj")
+    _atomic_bytes(writer.root / asset, obj.encode())
     written = []
     for k, e in enumerate(res["episodes"]):
         if k in present:

@@ -19,13 +19,13 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from dexman._artifacts import atomic_write
 from dexman.errors import DexmanError, InvalidInputError
 
 __all__ = ["DatasetError", "DatasetWriter", "SkillDataset", "check_writable", "load"]
@@ -40,26 +40,14 @@ class DatasetError(DexmanError):
     """A dataset folder could not be read or written: the path and why."""
 
 
-def _atomic(path: Path, write) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with tempfile.NamedTemporaryFile(dir=path.parent, suffix=".tmp", delete=False) as f:
-        tmp = Path(f.name)
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-
-
 def _write_table(table, path: Path) -> None:
     import pyarrow.parquet as pq
 
-    _atomic(path, lambda p: pq.write_table(table, p))
+    atomic_write(path, lambda p: pq.write_table(table, p))
 
 
 def _write_json(obj: Any, path: Path) -> None:
-    _atomic(path, lambda p: p.write_text(json.dumps(obj, indent=2)))
+    atomic_write(path, lambda p: p.write_text(json.dumps(obj, indent=2)))
 
 
 def check_writable(root: str | os.PathLike) -> None:

@@ -257,8 +257,7 @@ class TrackingTask:
         t0 = time.perf_counter()
         self.state = self.env.step(targets)
         t1 = time.perf_counter()
-        # What this step applied and reached, kept past the resets below (for recording).
-        self.last_targets, self.last_state = targets, self.state
+        self.last_targets = targets  # what this step applied (for recording)
         self.t += 1
         rew, terms, pos_err, rot_err = self._reward()
         self.timers["sim"] += t1 - t0
