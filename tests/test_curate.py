@@ -284,3 +284,16 @@ def test_a_run_stopped_between_two_episodes_of_a_demo_completes_it(tmp_path, dem
     rollouts = [json.loads(e["meta"])["rollout"] for e in ds.episodes]
     assert sorted(rollouts) == list(range(report["rows"][0]["episodes"] + 1))
     assert len(ds) == round(report["rows"][0]["success_rate"] * CONFIG["rollouts"]) >= 2
+
+
+def test_a_worker_killed_mid_message_reads_as_the_end_of_its_pipe():
+    import multiprocessing as mp
+
+    recv, send = mp.get_context("spawn").Pipe(duplex=False)
+    send.send("perceive done")
+    # The length header of a 100-byte message, then only 10 bytes of it.
+    os.write(send.fileno(), (100).to_bytes(4, "big", signed=True) + b"x" * 10)
+    send.close()
+    lines: list[str] = []
+    assert curate._drain(recv, lines.append) is False
+    assert lines == ["perceive done"]

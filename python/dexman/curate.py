@@ -18,9 +18,9 @@ import dataclasses
 import hashlib
 import json
 import multiprocessing as mp
+import multiprocessing.connection
 import os
 import pickle
-import queue
 import shutil
 import signal
 import sys
@@ -292,38 +292,63 @@ def process_demo(
 # --------------------------------------------------------------------------- executors
 
 
-def _worker(path, name, work, config, threads, q) -> None:
+def _worker(path, name, work, config, threads, conn) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C
-    res = process_demo(path, name, work, config, threads, say=q.put)
+    res = process_demo(path, name, work, config, threads, say=conn.send)
     _atomic_bytes(Path(work) / "result.pkl", pickle.dumps(res))
+    conn.close()
+
+
+def _drain(conn, emit) -> bool:
+    """Emits every line waiting on ``conn``; False once its worker's end is closed.
+
+    A worker killed in the middle of a send leaves a partial message: that reads as the
+    end of the pipe, never as a hang."""
+    try:
+        while conn.poll():
+            emit(conn.recv())
+        return True
+    except (EOFError, OSError, pickle.UnpicklingError):
+        conn.close()
+        return False
 
 
 def _run_local(jobs, workers: int, threads: int, emit, finish) -> None:
-    """One process per demo (so a crash takes only its demo), ``workers`` at a time."""
+    """One process per demo (so a crash takes only its demo), ``workers`` at a time.
+
+    Each worker has a pipe of its own for its progress lines. A queue shared by all
+    workers would not do: a worker killed while its feeder thread holds the queue's
+    write lock blocks every other worker forever."""
     ctx = mp.get_context("spawn")
-    q = ctx.Queue()
     todo = list(jobs)
-    running: dict[str, tuple[Any, dict]] = {}
+    running: dict[str, list] = {}  # name -> [process, pipe end or None, job]
     try:
         while todo or running:
             while todo and len(running) < workers:
                 job = todo.pop(0)
+                recv, send = ctx.Pipe(duplex=False)
                 p = ctx.Process(
                     target=_worker,
-                    args=(job["path"], job["name"], job["work"], job["config"], threads, q),
+                    args=(job["path"], job["name"], job["work"], job["config"], threads, send),
                     daemon=True,
                 )
                 p.start()
+                send.close()  # the worker holds the only write end: its death reads as EOF
                 job["launched"] = time.perf_counter()
-                running[job["name"]] = (p, job)
-            try:
-                emit(q.get(timeout=0.5))
-            except queue.Empty:
-                pass
-            for name, (p, job) in list(running.items()):
+                running[job["name"]] = [p, recv, job]
+            waits = [r[1] for r in running.values() if r[1] is not None]
+            waits += [r[0].sentinel for r in running.values()]
+            mp.connection.wait(waits, timeout=0.5)
+            for name, entry in list(running.items()):
+                p, conn, job = entry
+                if conn is not None and not _drain(conn, emit):
+                    entry[1] = conn = None
                 if p.is_alive():
                     continue
                 p.join()
+                if conn is not None:
+                    _drain(conn, emit)
+                    conn.close()
                 del running[name]
                 res_path = Path(job["work"]) / "result.pkl"
                 if p.exitcode == 0 and res_path.exists():
@@ -340,9 +365,9 @@ def _run_local(jobs, workers: int, threads: int, emit, finish) -> None:
                     emit(f"{name}: {res['error']}")
                 finish(res)
     finally:
-        for p, _ in running.values():
+        for p, *_ in running.values():
             p.terminate()
-        for p, _ in running.values():
+        for p, *_ in running.values():
             p.join(5)
 
 
