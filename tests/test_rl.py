@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import torch
 
-from dexman import cli, perception, pipeline
+from dexman import cli, geom, perception, pipeline
 from dexman.errors import InvalidInputError
 from dexman.rl import rewards as R
 from dexman.rl.ppo import PPO, PPOConfig
@@ -112,6 +112,31 @@ def test_the_hold_keeps_the_last_targets(data):
     assert any(np.allclose(obs[i : i + 3], last, atol=1e-6) for i in range(len(obs) - 2))
     with pytest.raises(InvalidInputError):
         TaskConfig(hold_steps=-1)
+
+
+def test_the_contact_prior_pairs_fingertips_with_the_surface_not_the_corners(data):
+    """The generator's box is 8 corners: without subdividing, a fingertip on a face's middle
+    is farther than τ from every vertex and gets no pair."""
+    assert len(data.scene.objects[0].vertices) == 8
+    task = TrackingTask(data, num_envs=1)
+    f, j = np.nonzero(task.prior[:, :, :5, 0].any(1))  # frames and fingertips with a pair
+    assert len(f) > 0
+    h = np.nonzero(task.prior[f, :, j, 0])[1]
+    human = data.human_keypoints[f, h, j]
+    target = np.einsum("nij,nj->ni", data.targets[f, 0, :3, :3], task.prior_v[f, h, j, 0])
+    target += data.targets[f, 0, :3, 3]
+    gap = np.linalg.norm(human - target, axis=-1)
+    exact = geom.closest_points_on_mesh(
+        np.einsum("nji,nj->ni", data.targets[f, 0, :3, :3], human - data.targets[f, 0, :3, 3]),
+        data.scene.objects[0].vertices,
+        data.scene.objects[0].faces,
+    ).distance
+    # Each pair's vertex is within the spacing of the nearest surface point.
+    assert np.all(gap <= exact + 0.005) and np.all(gap <= 0.03)
+    coarse = TrackingTask(data, num_envs=1, config=TaskConfig(prior_spacing=1.0))
+    assert coarse.prior[:, :, :5].sum() < task.prior[:, :, :5].sum()
+    with pytest.raises(InvalidInputError):
+        TaskConfig(prior_spacing=0.0)
 
 
 def test_zero_actions_follow_the_reference(data):

@@ -46,6 +46,21 @@ TAU = np.array([0.03] * 5 + [0.05] * 4)
 SUCCESS_POS, SUCCESS_ROT = 0.03, 0.5
 
 
+def dense_vertices(vertices: np.ndarray, faces: np.ndarray, spacing: float) -> np.ndarray:
+    """The mesh's vertices after subdividing every edge longer than ``spacing`` (m): ``(V', 3)``
+    in the mesh's frame, the original vertices first. A mesh already that fine is returned
+    as it is."""
+    import trimesh.remesh
+
+    v, f = np.asarray(vertices, float), np.asarray(faces, np.int64)
+    edges = np.linalg.norm(v[f] - v[np.roll(f, 1, axis=1)], axis=-1)
+    if edges.size == 0 or edges.max() <= spacing:
+        return v
+    iters = int(np.ceil(np.log2(edges.max() / spacing))) + 1
+    dense, _ = trimesh.remesh.subdivide_to_size(v, f, spacing, max_iter=iters)
+    return np.asarray(dense, float)
+
+
 @dataclass(frozen=True)
 class TaskConfig:
     """Task settings (App. A.5); lengths in metres, angles in radians, per control step."""
@@ -75,6 +90,12 @@ class TaskConfig:
     :func:`dexman.rl.runs.evaluate` applies. A box-lift policy trained without it succeeded in
     8 of 10 unperturbed rollouts but 3 of 10 perturbed ones."""
     object_yaw_noise: float = 0.05
+    prior_spacing: float = 0.005
+    """Longest mesh edge (m) when extracting the contact prior. ``P(t)`` pairs a keypoint with
+    the nearest mesh *vertex* (§3.4), which stands for the nearest surface point only on a
+    dense mesh such as a reconstruction; a coarse mesh is subdivided to this spacing first.
+    On the 8 corners of a 6 cm box, fingertips on a face's middle are 4.2 cm from every
+    vertex (beyond τ = 3 cm, so no pair) and the palm keypoints are pulled to corners."""
     rewards: R.RewardConfig = field(default_factory=R.RewardConfig)
 
     def __post_init__(self) -> None:
@@ -86,6 +107,7 @@ class TaskConfig:
             "action_joint",
             "terminate_distance",
             "terminate_rotation",
+            "prior_spacing",
         ):
             v = getattr(self, k)
             if not (math.isfinite(v) and v > 0):
@@ -190,7 +212,9 @@ class TrackingTask:
         T, H = len(d.reference), d.human_keypoints.shape[1]
         kp = d.human_keypoints.reshape(T, H * 9, 3)
         kp = np.where(np.isfinite(kp), kp, 1e6)  # undetected: never within τ
-        verts = [o.vertices for o in d.scene.objects]
+        verts = [
+            dense_vertices(o.vertices, o.faces, self.cfg.prior_spacing) for o in d.scene.objects
+        ]
         pairs = geom.contact_pairs(kp, verts, d.targets, np.tile(TAU, H))
         self.prior = np.zeros((T, H, 9, self.O), bool)
         self.prior_v = np.zeros((T, H, 9, self.O, 3))
