@@ -225,8 +225,26 @@ def test_the_command_line_writes_a_demo_and_its_track(tmp_path, capsys):
     assert cli.main(["synth", str(tmp_path / "spec.json"), "--out", str(tmp_path / "y")]) == 2
 
 
+def test_hand_drift_moves_each_whole_hand_mostly_in_depth(tmp_path):
+    spec = synthetic.SynthSpec(frames=60, image_size=(48, 64), hand_jitter=0.0, hand_drift=0.02)
+    p = synthetic.generate(spec, tmp_path / "d", seed=3)
+    t = truth(p)
+    err = np.load(p / "hands.npz")["keypoints"][:, 1] - t["hands_cam"][:, 1]  # the right hand
+    assert np.allclose(err, err[:, :1], atol=1e-9)  # every keypoint moved alike
+    e = err[:, 0]
+    assert 0.005 < np.abs(e[:, 2]).max() < 0.08  # centimetres along the viewing axis
+    assert np.abs(e[:, :2]).std() < np.abs(e[:, 2]).std()
+    assert np.abs(np.diff(e, axis=0)).max() < 0.01  # smooth, not jitter
+
+
 def test_bad_specs_are_refused():
-    for bad in [dict(hands=3), dict(size=(0, 1, 1)), dict(frames=5), dict(depth_chunks=(4, 4))]:
+    for bad in [
+        dict(hands=3),
+        dict(size=(0, 1, 1)),
+        dict(frames=5),
+        dict(depth_chunks=(4, 4)),
+        dict(hand_drift=-0.01),
+    ]:
         with pytest.raises(InvalidInputError):
             synthetic.SynthSpec(**bad)
     with pytest.raises(DemoError):

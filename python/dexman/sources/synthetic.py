@@ -120,6 +120,11 @@ class SynthSpec:
     camera_target: tuple[float, float, float] = (0.31, -0.10, 0.80)
     hand_jitter: float = 0.004
     """Standard deviation of the noise on every sidecar hand keypoint."""
+    hand_drift: float = 0.0
+    """Standard deviation (m) of an error that moves each whole sidecar hand, as a monocular
+    estimator's is: along the camera's viewing axis ``hand_drift``, across it a third of that,
+    varying smoothly over about ``hand_drift_frames``. 0 for none."""
+    hand_drift_frames: float = 15.0
     depth_noise: float = 0.001
     depth_chunks: tuple[int, int] | None = None
     """``(length, overlap)``: write depth as overlapping chunks, each with its own affine error."""
@@ -152,6 +157,11 @@ class SynthSpec:
         h, w = self.image_size
         if not (16 <= h <= 4096 and 16 <= w <= 4096):
             raise InvalidInputError(f"image_size: (height, width) in [16, 4096], got {h, w}")
+        if not (self.hand_drift >= 0 and self.hand_drift_frames > 0):
+            raise InvalidInputError(
+                f"hand_drift >= 0 and hand_drift_frames > 0, got "
+                f"{self.hand_drift}, {self.hand_drift_frames}"
+            )
         if self.depth_chunks is not None:
             length, overlap = self.depth_chunks
             if not 0 < overlap < length:
@@ -437,6 +447,8 @@ def generate(spec: SynthSpec, out_dir: str | os.PathLike, seed: int = 0) -> Path
     (out / "task.txt").write_text(task_text(spec) + "\n")
     # Sidecars in the camera frame.
     noisy = hands_cam + rng.normal(0, spec.hand_jitter, hands_cam.shape)
+    if spec.hand_drift > 0:
+        noisy += _drift(rng, n, spec.hand_drift, spec.hand_drift_frames)[:, :, None]
     valid = ~np.isnan(hands_cam).any(axis=-1).any(axis=-1)
     np.savez(out / "hands.npz", keypoints=np.nan_to_num(noisy), valid=valid)
     hips_sim = np.array([HUMAN_PELVIS + _HIP, HUMAN_PELVIS - _HIP])
@@ -482,6 +494,20 @@ def generate(spec: SynthSpec, out_dir: str | os.PathLike, seed: int = 0) -> Path
     spec_dict["seed"] = seed
     (out / "spec.json").write_text(json.dumps(spec_dict, indent=1))
     return out
+
+
+def _drift(rng, n: int, sigma: float, frames: float) -> np.ndarray:
+    """``(n, 2, 3)`` camera-frame offsets per hand: white noise smoothed by a Gaussian of
+    ``frames / 2`` frames and scaled back to std ``(σ/3, σ/3, σ)``."""
+    s = frames / 2
+    r = math.ceil(3 * s)
+    k = np.exp(-0.5 * (np.arange(-r, r + 1) / s) ** 2)
+    k /= np.sqrt((k * k).sum())  # unit-variance output from unit-variance input
+    w = rng.normal(size=(n + 2 * r, 2, 3))
+    d = np.stack(
+        [np.convolve(w[:, h, a], k, mode="valid") for h in range(2) for a in range(3)], -1
+    ).reshape(n, 2, 3)
+    return d * (sigma * np.array([1 / 3, 1 / 3, 1.0]))
 
 
 def _rodrigues(w: np.ndarray) -> np.ndarray:
