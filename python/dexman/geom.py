@@ -234,6 +234,9 @@ def contact_pairs(keypoints: Any, objects: Any, poses: Any, thresholds: Any) -> 
     Args:
         keypoints: ``(T, J, 3)`` human hand keypoints, world frame, metres.
         objects: sequence of ``O`` arrays ``(V_o, 3)``, each object's vertices in its own frame.
+            The nearest vertex stands for the nearest surface point only when the vertices
+            are dense: subdivide a coarse mesh first (``dexman.rl.task.dense_vertices``; the
+            8 corners of a box leave a fingertip on a face's middle with no vertex near it).
         poses: ``(T, O, 4, 4)`` object-to-world poses ``T_world_obj``.
         thresholds: ``(J,)`` per-keypoint thresholds ``τ_j`` in metres (e.g. 0.03 for
             fingertips, 0.05 for palm keypoints), or one scalar for all.
