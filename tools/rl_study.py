@@ -5,6 +5,10 @@
 
 Each (demo, contact term) is a run folder under ``--out``; a finished run is evaluated again
 without retraining, an interrupted one resumes.
+
+``tools/rl_study_specs/`` holds the samples' specs with a video-estimator-like hand error
+(``hand_drift``, 2 cm along the viewing axis); make those demos with
+``dexman synth tools/rl_study_specs/box_lift_drift.json --out demos/box_lift_drift``.
 """
 
 from __future__ import annotations
