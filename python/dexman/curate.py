@@ -317,8 +317,9 @@ def _run_local(jobs, workers: int, threads: int, emit, finish) -> None:
     """One process per demo (so a crash takes only its demo), ``workers`` at a time.
 
     Each worker has a pipe of its own for its progress lines. A queue shared by all
-    workers would not do: a worker killed while its feeder thread holds the queue's
-    write lock blocks every other worker forever."""
+    workers would not do: a worker killed halfway through writing a line leaves a partial
+    message in the shared pipe, and the parent's next read waits for its rest forever
+    (the other workers keep the pipe open)."""
     ctx = mp.get_context("spawn")
     todo = list(jobs)
     running: dict[str, list] = {}  # name -> [process, pipe end or None, job]
