@@ -290,3 +290,21 @@ def test_kernels_work_in_a_forked_child_after_the_parent_used_the_pool():
         assert q.get(timeout=5) == expected
     finally:
         geom.set_num_threads(None)
+
+
+def test_dense_vertices_keeps_the_corners_and_fills_the_faces():
+    import trimesh
+
+    box = trimesh.creation.box((0.06, 0.06, 0.06))
+    dense = geom.dense_vertices(box.vertices, box.faces, 0.005)
+    assert np.allclose(dense[: len(box.vertices)], box.vertices)
+    # A point in the middle of a face now has a vertex within the spacing.
+    near = geom.nearest_vertices(np.array([[0.03, 0.0, 0.0]]), dense)[1]
+    assert (
+        near[0] <= 0.005 < geom.nearest_vertices(np.array([[0.03, 0.0, 0.0]]), box.vertices)[1][0]
+    )
+    assert np.array_equal(geom.dense_vertices(box.vertices, box.faces, 1.0), box.vertices)
+    with pytest.raises(InvalidInputError):
+        geom.dense_vertices(box.vertices, [[0, 1, 99]], 0.005)
+    with pytest.raises(InvalidInputError):
+        geom.dense_vertices(box.vertices, box.faces, 0.0)

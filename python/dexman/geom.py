@@ -225,6 +225,37 @@ class ContactPairs:
         return {k: getattr(self, k) for k in ("frame", "keypoint", "object", "vertex", "distance")}
 
 
+def dense_vertices(vertices: Any, faces: Any, spacing: float) -> np.ndarray:
+    """The mesh's vertices after subdividing every edge longer than ``spacing`` (metres), for
+    :func:`contact_pairs` on a coarse mesh.
+
+    Args:
+        vertices: ``(V, 3)`` mesh vertices, any frame.
+        faces: ``(F, 3)`` integer vertex indices.
+        spacing: the longest edge wanted, metres.
+
+    Returns:
+        ``(V', 3)`` in the same frame, the original vertices first; a mesh already that fine
+        is returned as it is.
+    """
+    import trimesh.remesh
+
+    v = _floats(vertices, "vertices", ("V", 3))
+    f = _faces(faces)
+    if f.size and (f.min() < 0 or f.max() >= len(v)):
+        raise InvalidInputError(
+            f"faces: indices must lie in [0, {len(v)}), got {f.min()}..{f.max()}"
+        )
+    if not (np.isfinite(spacing) and spacing > 0):
+        raise InvalidInputError(f"spacing: must be positive, got {spacing}")
+    edges = np.linalg.norm(v[f] - v[np.roll(f, 1, axis=1)], axis=-1)
+    if edges.size == 0 or edges.max() <= spacing:
+        return v
+    iters = int(np.ceil(np.log2(edges.max() / spacing))) + 1
+    dense, _ = trimesh.remesh.subdivide_to_size(v, f, spacing, max_iter=iters)
+    return np.asarray(dense, float)
+
+
 def contact_pairs(keypoints: Any, objects: Any, poses: Any, thresholds: Any) -> ContactPairs:
     """Offline contact-prior extraction (DexMan §3.4).
 
@@ -235,7 +266,7 @@ def contact_pairs(keypoints: Any, objects: Any, poses: Any, thresholds: Any) -> 
         keypoints: ``(T, J, 3)`` human hand keypoints, world frame, metres.
         objects: sequence of ``O`` arrays ``(V_o, 3)``, each object's vertices in its own frame.
             The nearest vertex stands for the nearest surface point only when the vertices
-            are dense: subdivide a coarse mesh first (``dexman.rl.task.dense_vertices``; the
+            are dense: subdivide a coarse mesh first (:func:`dense_vertices`; the
             8 corners of a box leave a fingertip on a face's middle with no vertex near it).
         poses: ``(T, O, 4, 4)`` object-to-world poses ``T_world_obj``.
         thresholds: ``(J,)`` per-keypoint thresholds ``τ_j`` in metres (e.g. 0.03 for

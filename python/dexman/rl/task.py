@@ -46,21 +46,6 @@ TAU = np.array([0.03] * 5 + [0.05] * 4)
 SUCCESS_POS, SUCCESS_ROT = 0.03, 0.5
 
 
-def dense_vertices(vertices: np.ndarray, faces: np.ndarray, spacing: float) -> np.ndarray:
-    """The mesh's vertices after subdividing every edge longer than ``spacing`` (m): ``(V', 3)``
-    in the mesh's frame, the original vertices first. A mesh already that fine is returned
-    as it is."""
-    import trimesh.remesh
-
-    v, f = np.asarray(vertices, float), np.asarray(faces, np.int64)
-    edges = np.linalg.norm(v[f] - v[np.roll(f, 1, axis=1)], axis=-1)
-    if edges.size == 0 or edges.max() <= spacing:
-        return v
-    iters = int(np.ceil(np.log2(edges.max() / spacing))) + 1
-    dense, _ = trimesh.remesh.subdivide_to_size(v, f, spacing, max_iter=iters)
-    return np.asarray(dense, float)
-
-
 @dataclass(frozen=True)
 class TaskConfig:
     """Task settings (App. A.5); lengths in metres, angles in radians, per control step."""
@@ -213,7 +198,8 @@ class TrackingTask:
         kp = d.human_keypoints.reshape(T, H * 9, 3)
         kp = np.where(np.isfinite(kp), kp, 1e6)  # undetected: never within τ
         verts = [
-            dense_vertices(o.vertices, o.faces, self.cfg.prior_spacing) for o in d.scene.objects
+            geom.dense_vertices(o.vertices, o.faces, self.cfg.prior_spacing)
+            for o in d.scene.objects
         ]
         pairs = geom.contact_pairs(kp, verts, d.targets, np.tile(TAU, H))
         self.prior = np.zeros((T, H, 9, self.O), bool)
