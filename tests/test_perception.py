@@ -237,6 +237,17 @@ def test_hand_drift_moves_each_whole_hand_mostly_in_depth(tmp_path):
     assert np.abs(np.diff(e, axis=0)).max() < 0.01  # smooth, not jitter
 
 
+def test_hand_depth_bias_moves_every_hand_away_from_the_camera(tmp_path):
+    spec = synthetic.SynthSpec(
+        frames=20, image_size=(48, 64), hand_jitter=0.0, hand_depth_bias=-0.025, hands=2
+    )
+    p = synthetic.generate(spec, tmp_path / "d", seed=1)
+    t = truth(p)
+    valid = np.load(p / "hands.npz")["valid"]
+    err = (np.load(p / "hands.npz")["keypoints"] - t["hands_cam"])[valid]
+    assert np.allclose(err, [0.0, 0.0, -0.025], atol=1e-9)  # nearer the camera, by 2.5 cm
+
+
 def test_bad_specs_are_refused():
     for bad in [
         dict(hands=3),
@@ -244,6 +255,7 @@ def test_bad_specs_are_refused():
         dict(frames=5),
         dict(depth_chunks=(4, 4)),
         dict(hand_drift=-0.01),
+        dict(hand_depth_bias=float("nan")),
     ]:
         with pytest.raises(InvalidInputError):
             synthetic.SynthSpec(**bad)

@@ -125,6 +125,11 @@ class SynthSpec:
     estimator's is: along the camera's viewing axis ``hand_drift``, across it a third of that,
     varying smoothly over about ``hand_drift_frames``. 0 for none."""
     hand_drift_frames: float = 15.0
+    hand_depth_bias: float = 0.0
+    """A constant error (m) of every sidecar hand along the camera's viewing axis, positive away
+    from the camera: a monocular estimator that fixes a hand's depth from its apparent size
+    places it consistently too far or too near, whereas the object's depth comes from another
+    source (§3.2), so hand and object disagree by a steady offset. 0 for none."""
     depth_noise: float = 0.001
     depth_chunks: tuple[int, int] | None = None
     """``(length, overlap)``: write depth as overlapping chunks, each with its own affine error."""
@@ -162,6 +167,8 @@ class SynthSpec:
                 f"hand_drift >= 0 and hand_drift_frames > 0, got "
                 f"{self.hand_drift}, {self.hand_drift_frames}"
             )
+        if not (math.isfinite(self.hand_depth_bias) and abs(self.hand_depth_bias) < 0.5):
+            raise InvalidInputError(f"hand_depth_bias: within ±0.5 m, got {self.hand_depth_bias}")
         if self.depth_chunks is not None:
             length, overlap = self.depth_chunks
             if not 0 < overlap < length:
@@ -449,6 +456,7 @@ def generate(spec: SynthSpec, out_dir: str | os.PathLike, seed: int = 0) -> Path
     noisy = hands_cam + rng.normal(0, spec.hand_jitter, hands_cam.shape)
     if spec.hand_drift > 0:
         noisy += _drift(rng, n, spec.hand_drift, spec.hand_drift_frames)[:, :, None]
+    noisy[..., 2] += spec.hand_depth_bias  # camera z is the viewing axis
     valid = ~np.isnan(hands_cam).any(axis=-1).any(axis=-1)
     np.savez(out / "hands.npz", keypoints=np.nan_to_num(noisy), valid=valid)
     hips_sim = np.array([HUMAN_PELVIS + _HIP, HUMAN_PELVIS - _HIP])
