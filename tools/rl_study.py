@@ -6,9 +6,15 @@
 Each (demo, contact term) is a run folder under ``--out``; a finished run is evaluated again
 without retraining, an interrupted one resumes.
 
-``tools/rl_study_specs/`` holds the samples' specs with a video-estimator-like hand error
-(``hand_drift``, 2 cm along the viewing axis); make those demos with
-``dexman synth tools/rl_study_specs/box_lift_drift.json --out demos/box_lift_drift``.
+``tools/rl_study_specs/`` holds the samples' specs with video-estimator-like hand errors along
+the viewing axis: ``*_drift`` a smooth zero-mean one (``hand_drift``, 2 cm), ``*_bias`` a steady
+one (``hand_depth_bias``, every hand 2.5 cm nearer the camera than it was, so the retargeted
+hand closes beside the object). Make those demos with
+``dexman synth tools/rl_study_specs/box_lift_bias.json --out demos/box_lift_bias``.
+
+Independent runs share 2 cores best as separate processes, one per contact term, each with
+``--threads 1``: two such runs made about 540 env-steps/s each, against about 760 for one run
+alone and 310 each for two runs with torch on both cores.
 """
 
 from __future__ import annotations
@@ -18,7 +24,9 @@ import dataclasses
 import json
 from pathlib import Path
 
-from dexman import perception, pipeline
+import torch
+
+from dexman import geom, perception, pipeline
 from dexman.rl import runs
 from dexman.sources import load_demo
 
@@ -32,8 +40,12 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--rollouts", type=int, default=10)
     ap.add_argument("--hold", type=int, default=None, help="TaskConfig.hold_steps")
+    ap.add_argument("--threads", type=int, default=None, help="torch and geometry threads")
     ap.add_argument("--out", required=True)
     args = ap.parse_args()
+    if args.threads:
+        geom.set_num_threads(args.threads)
+        torch.set_num_threads(args.threads)
     results = []
     for demo in args.demos:
         name = Path(demo).name
