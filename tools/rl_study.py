@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import itertools
 import json
 from pathlib import Path
 
@@ -29,6 +30,16 @@ import torch
 from dexman import geom, perception, pipeline
 from dexman.rl import runs
 from dexman.sources import load_demo
+
+
+def learning_curve(log: list[dict], parts: int = 10) -> list[float | None]:
+    """Mean training success rate over each of ``parts`` equal spans of the updates: how soon
+    a run learns, which the final evaluation does not show."""
+    s = [r["success_rate"] for r in log]
+    bounds = [round(i * len(s) / parts) for i in range(parts + 1)]
+    return [
+        round(sum(s[a:b]) / (b - a), 3) if b > a else None for a, b in itertools.pairwise(bounds)
+    ]
 
 
 def main() -> None:
@@ -65,6 +76,7 @@ def main() -> None:
             seconds = sum(steps / r["env_steps_per_s"] for r in log)  # over all sessions
             res = runs.evaluate(run, args.rollouts, seed=args.seed)
             row = {"demo": name, "contact": contact, "train_seconds": seconds} | res
+            row["train_success_by_tenth"] = learning_curve(log)
             print(json.dumps(row), flush=True)
             results.append(row)
     print(json.dumps({"updates": args.updates, "num_envs": args.num_envs, "results": results}))
