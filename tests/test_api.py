@@ -205,13 +205,19 @@ def test_long_calls_release_the_gil():
     poses = np.tile(np.eye(4), (40, 1, 1))
     poses[:, :3, 3] = rng.normal(scale=0.01, size=(40, 3))
     alone = tick_rate(lambda: time.sleep(0.3))  # sleeping releases the GIL
-    released = tick_rate(
-        lambda: geom.add_s(poses, np.tile(np.eye(4), (40, 1, 1)), model, align=False)
-    )
+    # One kernel worker: with one per core, the probe loop also competes for a core, and any
+    # other load on a 2-core machine then starves it as a held GIL would.
+    threads = geom.get_num_threads()
+    geom.set_num_threads(1)
+    try:
+        released = tick_rate(
+            lambda: geom.add_s(poses, np.tile(np.eye(4), (40, 1, 1)), model, align=False)
+        )
+    finally:
+        geom.set_num_threads(threads)
     # A C call that holds the GIL stops this thread almost entirely: the probe can tell.
     big = rng.random(3_000_000).tolist()
     held = tick_rate(lambda: sorted(big))
-    # The kernel's worker threads share the two cores with this loop, hence the margin.
     assert released > 0.2 * alone, (released, alone)
     assert held < 0.05 * alone, (held, alone)
 
