@@ -69,7 +69,12 @@ def main() -> None:
             if args.hold is not None:
                 task = dataclasses.replace(task, hold_steps=args.hold)
             cfg = dataclasses.replace(base, task=task)
-            run = Path(args.out) / f"{name}-{contact}-hold{task.hold_steps}"
+            # A run folder resumes with its own saved config (all but the number of updates), so
+            # the seed is in its name, and other envs are refused rather than silently ignored.
+            run = Path(args.out) / f"{name}-{contact}-hold{task.hold_steps}-seed{args.seed}"
+            saved = run / "config.json"
+            if saved.exists() and json.loads(saved.read_text())["num_envs"] != args.num_envs:
+                raise SystemExit(f"{run}: trained with other --num-envs; use another --out")
             runs.train(data, run, cfg, resume=True, log=lambda m: None)
             log = [json.loads(x) for x in (run / "log.jsonl").read_text().splitlines() if x]
             steps = cfg.ppo.horizon * cfg.num_envs
