@@ -34,12 +34,12 @@ from dexman.sources import load_demo
 
 def learning_curve(log: list[dict], parts: int = 10) -> list[float | None]:
     """Mean training success rate over each of ``parts`` equal spans of the updates: how soon
-    a run learns, which the final evaluation does not show."""
+    a run learns, which the final evaluation does not show. Updates in which no episode ended
+    (``success_rate`` None) are left out; a span with none left is None."""
     s = [r["success_rate"] for r in log]
     bounds = [round(i * len(s) / parts) for i in range(parts + 1)]
-    return [
-        round(sum(s[a:b]) / (b - a), 3) if b > a else None for a, b in itertools.pairwise(bounds)
-    ]
+    spans = ([x for x in s[a:b] if x is not None] for a, b in itertools.pairwise(bounds))
+    return [round(sum(v) / len(v), 3) if v else None for v in spans]
 
 
 def main() -> None:
