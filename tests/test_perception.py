@@ -237,7 +237,7 @@ def test_hand_drift_moves_each_whole_hand_mostly_in_depth(tmp_path):
     assert np.abs(np.diff(e, axis=0)).max() < 0.01  # smooth, not jitter
 
 
-def test_hand_depth_bias_moves_every_hand_away_from_the_camera(tmp_path):
+def test_hand_depth_bias_shifts_every_hand_along_the_viewing_axis(tmp_path):
     spec = synthetic.SynthSpec(
         frames=20, image_size=(48, 64), hand_jitter=0.0, hand_depth_bias=-0.025, hands=2
     )
