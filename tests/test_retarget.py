@@ -146,6 +146,33 @@ def test_retarget_a_synthetic_motion(g1, nets, tmp_path):
         np.testing.assert_array_equal(getattr(back, name), getattr(ref, name))
     assert back.joint_names == ref.joint_names and back.hands == ref.hands
     assert back.fps == 30
+    # The robot's own hand needs no refit; a reference saved without one loads as unrefitted.
+    assert np.linalg.norm(ref.wrist_fit[..., :3, 3], axis=-1).max() < 5e-3
+    with np.load(tmp_path / "ref" / "reference.npz") as z:
+        arrays = {k: z[k] for k in z.files if k != "wrist_fit"}
+    np.savez(tmp_path / "ref" / "reference.npz", **arrays)
+    old = Reference.load(tmp_path / "ref")
+    np.testing.assert_array_equal(old.wrist_fit, np.broadcast_to(np.eye(4), (45, 2, 4, 4)))
+
+
+def test_the_wrist_moves_to_reach_tips_beyond_the_fingers(g1, nets):
+    hands, q = synthetic_human(g1, T=10)
+    W = g1.wrist_poses(q)
+    far = hands.copy()
+    ahead = 0.03 * W[:, :, :3, 2]  # 3 cm further along the fingers than they reach
+    far[:, :, [4, 8, 12, 16, 20]] += ahead[:, :, None]
+    fixed = retarget(far, fps=30, robot=g1, neural_ik=nets, wrist_fit_iterations=0)
+    ref = retarget(far, fps=30, robot=g1, neural_ik=nets)
+    assert ref.tip_error.mean() < 0.5 * fixed.tip_error.mean()
+    moved = ref.wrist_poses[..., :3, 3] - fixed.wrist_poses[..., :3, 3]
+    assert np.einsum("thi,thi->th", moved, ahead / 0.03).mean() > 0.01  # forward, > 1 cm
+    np.testing.assert_allclose(fixed.wrist_fit, np.broadcast_to(np.eye(4), fixed.wrist_fit.shape))
+    # The targets are the fixed ones carried by the stored refit.
+    np.testing.assert_allclose(ref.wrist_targets, fixed.wrist_targets @ ref.wrist_fit, atol=1e-12)
+    with pytest.raises(InvalidInputError, match="palm_weight"):
+        retarget(far, robot=g1, neural_ik=nets, palm_weight=0.0)
+    with pytest.raises(InvalidInputError, match="wrist_fit_iterations"):
+        retarget(far, robot=g1, neural_ik=nets, wrist_fit_iterations=-1)
 
 
 def test_a_failed_frame_does_not_spoil_its_neighbours(g1, nets):
@@ -174,11 +201,16 @@ def test_a_glitch_is_left_out_of_the_wrist_filter(g1, nets):
 def test_the_wrist_filter_removes_frame_to_frame_rotation_noise(g1, nets):
     hands, _ = synthetic_human(g1, T=40)
     noisy = hands + np.random.default_rng(0).normal(scale=0.004, size=hands.shape)
-    raw = retarget(noisy, fps=30, robot=g1, neural_ik=nets, target_smoothing=0)
-    ref = retarget(noisy, fps=30, robot=g1, neural_ik=nets)
+    # The filter alone, without the wrist refit (which steadies the raw frames too).
+    raw = retarget(noisy, fps=30, robot=g1, neural_ik=nets, target_smoothing=0,
+                   wrist_fit_iterations=0)  # fmt: skip
+    ref = retarget(noisy, fps=30, robot=g1, neural_ik=nets, wrist_fit_iterations=0)
     step = lambda q: np.abs(np.diff(q, axis=0)).max()  # noqa: E731
     arms = np.concatenate([g1.arm_joints("left"), g1.arm_joints("right")])
     assert step(ref.q[:, arms]) < 0.5 * step(raw.q[:, arms])
+    # The refit, filtered as the targets are, adds no frame-to-frame noise of its own.
+    fitted = retarget(noisy, fps=30, robot=g1, neural_ik=nets)
+    assert step(fitted.q[:, arms]) < 1.1 * step(ref.q[:, arms])
 
 
 def test_retarget_rescales_a_larger_human_hand(g1, nets):

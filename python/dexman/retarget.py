@@ -21,6 +21,16 @@ Input: human hand keypoints in the simulator frame, ``(T, 2, 21, 3)`` metres, ha
 3. Human fingertips are expressed in the human wrist frame and rescaled to the robot hand's
    size by ``s = L_robot / L_human``, the wrist-to-middle-MCP length of the robot hand over the
    median of the human's over the sequence; the neural IK maps them to finger joints.
+   The robot hand is not the human's: from the human's wrist frame, the Shadow thumb cannot
+   reach where a human thumb opposes the fingers across an 8 cm box (its tip stops 4–6 cm short
+   of the far side). So the wrist frame is then refitted to the hand as a whole: alternately,
+   the neural IK solves the fingers for the tips seen from the current wrist frame, and a
+   weighted Kabsch fit moves the wrist frame so that the robot's keypoints (tips with weight 1;
+   wrist and MCPs, the palm, with ``palm_weight``) match the human's rescaled ones
+   (``wrist_fit_iterations`` rounds, 0 for none). The palm points keep the hand where the
+   human's is where the fingers alone leave the wrist free (a fit on tips only drifts). The
+   correction is filtered in time like the targets and stored as ``Reference.wrist_fit``; the
+   corrected frames are the IK targets, the fingertip targets stay the human's.
 4. Arm joints by damped-least-squares IK along the trajectory, each frame warm-started from the
    last frame (random restarts only for the first frame: a restart mid-sequence jumps to
    another elbow branch and back). An arm's joints in frames where its IK failed (an unreachable
@@ -63,7 +73,8 @@ class Reference:
     q: np.ndarray
     """``(T, dof)`` joint positions (radians)."""
     wrist_targets: np.ndarray
-    """``(T, H, 4, 4)`` human wrist frames, the IK targets."""
+    """``(T, H, 4, 4)`` the IK targets of the robot wrists: the human wrist frames refitted to
+    the robot hand, ``human @ wrist_fit``."""
     tip_targets: np.ndarray
     """``(T, H, 5, 3)`` human fingertips rescaled to the robot hand, placed on the targets."""
     wrist_poses: np.ndarray
@@ -82,10 +93,13 @@ class Reference:
     """``(H,)`` robot/human hand length ratio applied to the fingertips."""
     detected: np.ndarray
     """``(T, H)`` bool: the hand was detected in that frame (others were interpolated)."""
+    wrist_fit: np.ndarray
+    """``(T, H, 4, 4)`` the refit of each human wrist frame, in that frame (identity where the
+    wrist was not refitted): how far the robot wrist sits from the human's to reach its tips."""
 
     _ARRAYS = (
         "q", "wrist_targets", "tip_targets", "wrist_poses", "tip_positions", "wrist_pos_error",
-        "wrist_rot_error", "tip_error", "ik_success", "hand_scale", "detected",
+        "wrist_rot_error", "tip_error", "ik_success", "hand_scale", "detected", "wrist_fit",
     )  # fmt: skip
 
     def __len__(self) -> int:
@@ -104,6 +118,9 @@ class Reference:
     @classmethod
     def load(cls, directory: str | os.PathLike) -> Reference:
         meta, arrays = _artifacts.load(directory, "reference", "Reference")
+        if "wrist_fit" not in arrays and "q" in arrays:
+            # Saved before the wrist refit existed: its targets are the human frames as they are.
+            arrays["wrist_fit"] = np.tile(np.eye(4), (len(arrays["q"]), len(meta["hands"]), 1, 1))
         missing = [k for k in cls._ARRAYS if k not in arrays]
         if missing:
             raise InvalidInputError(f"{directory}: not a saved Reference (no {missing})")
@@ -225,6 +242,8 @@ def retarget(
     robot: str | robot_mod.Robot = "g1_shadow",
     smoothing: float = 1.0,
     target_smoothing: float = 2.0,
+    wrist_fit_iterations: int = 10,
+    palm_weight: float = 0.2,
     neural_ik: dict[str, NeuralIK] | None = None,
     neural_ik_config: NeuralIKConfig | None = None,
     log=None,
@@ -238,6 +257,10 @@ def retarget(
         robot: a :class:`~dexman.robot.Robot` or a name/path for :func:`~dexman.robot.load`.
         smoothing: Gaussian filter width in frames applied to the joint trajectory.
         target_smoothing: Gaussian filter width in frames applied to the human wrist frames.
+        wrist_fit_iterations: rounds of the wrist refit to the whole hand (0: the IK targets are
+            the human wrist frames as they are).
+        palm_weight: weight of each palm point (wrist, four MCPs) in the refit, against 1 for
+            each fingertip; larger keeps the wrist nearer the human's at the cost of the tips.
         neural_ik: trained networks by side; by default the cached ones
             (:meth:`NeuralIK.load_or_train`, trained on first use).
     """
@@ -249,6 +272,13 @@ def retarget(
         raise InvalidInputError(f"hands: expected shape (T, 2, 21, 3), got {kp.shape}")
     if not fps > 0:
         raise InvalidInputError(f"fps: must be positive, got {fps}")
+    if not (isinstance(wrist_fit_iterations, int | np.integer) and wrist_fit_iterations >= 0):
+        raise InvalidInputError(
+            f"wrist_fit_iterations: expected an integer ≥ 0, got {wrist_fit_iterations!r}"
+        )
+    if not (isinstance(palm_weight, int | float | np.floating) and np.isfinite(palm_weight)
+            and palm_weight > 0):  # fmt: skip
+        raise InvalidInputError(f"palm_weight: must be positive, got {palm_weight!r}")
     if np.isinf(kp).any():
         raise InvalidInputError("hands: contains inf (use NaN for frames without a detection)")
     if r.hands != robot_mod.HANDS:
@@ -275,20 +305,35 @@ def retarget(
     targets = _smooth_frames(targets @ np.linalg.inv(offset)[None], target_smoothing)
     targets[:, idle] = wrist0[idle]
 
-    # Fingers: human tips in the wrist frame, rescaled, through the neural IK.
+    # Fingers: human tips in the wrist frame, rescaled, through the neural IK; the wrist frame
+    # refitted to the whole hand.
     mcp0 = kp0[:, robot_mod.KEYPOINTS.index("middle_mcp")]
     robot_len = np.linalg.norm(mcp0 - wrist0[:, :3, 3], axis=-1)
     human_len = np.median(np.linalg.norm(kp[:, :, MIDDLE_MCP] - kp[:, :, WRIST], axis=-1), 0)
     scale = robot_len / human_len
-    tips_local = (
-        np.einsum("thji,thkj->thki", targets[..., :3, :3], kp[:, :, TIPS] - kp[:, :, None, WRIST])
+    points = [*robot_mod.HUMAN_KEYPOINT_INDEX, WRIST]  # the robot's keypoints, then its wrist
+    human_local = (
+        np.einsum("thji,thkj->thki", targets[..., :3, :3], kp[:, :, points] - kp[:, :, None, WRIST])
         * scale[None, :, None, None]
-    )
+    )  # (T, H, 10, 3)
     tip_targets = (
-        np.einsum("thij,thkj->thki", targets[..., :3, :3], tips_local) + targets[..., None, :3, 3]
+        np.einsum("thij,thkj->thki", targets[..., :3, :3], human_local[:, :, :5])
+        + targets[..., None, :3, 3]
     )
     nets = neural_ik or {s: NeuralIK.load_or_train(r, s, neural_ik_config, log=log) for s in sides}
     q = np.tile(q_neutral, (len(kp), 1))
+    fit = np.tile(np.eye(4), (*targets.shape[:2], 1, 1))
+    weights = np.r_[np.ones(5), np.full(5, float(palm_weight))]
+    for h, s in enumerate(sides):
+        if idle[h]:
+            continue
+        q[:, nets[s].joints] = nets[s](human_local[:, h, :5])
+        fit[:, h] = _fit_wrist(r, h, nets[s].layout, q, human_local[:, h], weights,
+                               wrist_fit_iterations)  # fmt: skip
+    if wrist_fit_iterations:
+        fit = _smooth_frames(fit, target_smoothing)
+        targets = targets @ fit
+    tips_local = _apply(np.linalg.inv(targets), tip_targets)
     for h, s in enumerate(sides):
         if not idle[h]:
             q[:, nets[s].joints] = nets[s](tips_local[:, h])
@@ -326,4 +371,95 @@ def retarget(
         ik_success=ik.hand_success,
         hand_scale=scale,
         detected=detected,
+        wrist_fit=fit,
     )
+
+
+def _apply(T: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """Rigid transforms ``(..., 4, 4)`` applied to points ``(..., K, 3)``."""
+    return np.einsum("...ij,...kj->...ki", T[..., :3, :3], x) + T[..., None, :3, 3]
+
+
+def _fit_wrist(r: robot_mod.Robot, h: int, layout, q: np.ndarray, target: np.ndarray,
+               weights: np.ndarray, iterations: int) -> np.ndarray:  # fmt: skip
+    """The rigid refit ``(T, 4, 4)`` of hand ``h``'s wrist frame that, with its finger joints
+    solved along, best matches its keypoints and wrist to ``target (T, 10, 3)`` (human points
+    in the human wrist frame, see :func:`_robot_hand_points`) under ``weights (10,)``.
+
+    Damped Gauss–Newton over the refit and the hand's free finger joints together, from the
+    identity and the finger joints in ``q (T, dof)``. Solving the fingers exactly (not by the
+    network, whose few-millimetre error the wrist would otherwise chase) means only a tip the
+    fingers cannot reach moves the wrist, against the palm points holding it in place.
+    """
+    n = len(q)
+    q = q.copy()
+    joints = layout.joints
+    lim = r.limits[joints]
+    lo, hi = lim[layout.free, 0], lim[layout.free, 1]
+    R = np.tile(np.eye(3), (n, 1, 1))
+    t = np.zeros((n, 3))
+    sw = np.sqrt(weights)[None, :, None]
+    nv = 6 + len(layout.free)
+    for _ in range(iterations):
+        a = _robot_hand_points(r, h, q)  # (T, 10, 3)
+        W = r.wrist_poses(q)[:, h, :3, :3]
+        Jw = r.keypoint_jacobians(q)[:, h, :, :3][..., joints]  # (T, 9, 3, 22) world
+        Jl = np.einsum("tji,tkjn->tkin", W, Jw)  # in the wrist frame
+        for j1, j2 in layout.tied:  # a follower joint moves with its leader
+            Jl[..., j2] += Jl[..., j1]
+        Jl = np.concatenate([Jl[..., layout.free], np.zeros((n, 1, 3, len(layout.free)))], 1)
+        p = np.einsum("tij,tkj->tki", R, a) + t[:, None]
+        res = (p - target) * sw
+        J = np.zeros((n, 10, 3, nv))
+        J[..., :3] = np.eye(3)
+        J[..., 3:6] = -_skew(p)
+        J[..., 6:] = np.einsum("tij,tkjn->tkin", R, Jl)
+        J = (J * sw[..., None]).reshape(n, 30, nv)
+        res = res.reshape(n, 30)
+        dx = _damped_step(J, res)
+        # A joint at its limit that the step pushes further is held there, so the step is
+        # taken by the wrist and the other joints instead of being lost to the clip.
+        theta = q[:, joints[layout.free]]
+        stuck = ((theta + dx[:, 6:] < lo) | (theta + dx[:, 6:] > hi)) & (
+            (theta <= lo + 1e-6) | (theta >= hi - 1e-6)
+        )
+        if stuck.any():
+            J[..., 6:] *= ~stuck[:, None, :]
+            dx = _damped_step(J, res)
+        dR = _rodrigues(dx[:, 3:6])
+        R = dR @ R
+        t = np.einsum("tij,tj->ti", dR, t) + dx[:, :3]
+        free = q[:, joints[layout.free]] + dx[:, 6:]
+        q[:, joints] = np.clip(layout.expand(free), lim[:, 0], lim[:, 1])
+    out = np.tile(np.eye(4), (n, 1, 1))
+    out[:, :3, :3], out[:, :3, 3] = R, t
+    return out
+
+
+def _damped_step(J: np.ndarray, res: np.ndarray) -> np.ndarray:
+    """Per frame, the damped least-squares step ``(T, V)`` for Jacobians ``(T, K, V)`` and
+    residuals ``(T, K)``."""
+    A = np.einsum("tki,tkj->tij", J, J) + 1e-5 * np.eye(J.shape[-1])
+    return -np.linalg.solve(A, np.einsum("tki,tk->ti", J, res)[..., None])[..., 0]
+
+
+def _skew(v: np.ndarray) -> np.ndarray:
+    """``(..., 3)`` → ``(..., 3, 3)`` with ``skew(v) @ u = v × u``."""
+    out = np.zeros((*v.shape, 3))
+    out[..., 0, 1], out[..., 0, 2], out[..., 1, 2] = -v[..., 2], v[..., 1], -v[..., 0]
+    out[..., 1, 0], out[..., 2, 0], out[..., 2, 1] = v[..., 2], -v[..., 1], v[..., 0]
+    return out
+
+
+def _rodrigues(w: np.ndarray) -> np.ndarray:
+    """Rotation vectors ``(N, 3)`` → matrices ``(N, 3, 3)``."""
+    th = np.linalg.norm(w, axis=-1)[:, None, None]
+    K = _skew(w / np.maximum(th[..., 0], 1e-12))
+    return np.eye(3) + np.sin(th) * K + (1 - np.cos(th)) * K @ K
+
+
+def _robot_hand_points(r: robot_mod.Robot, h: int, q: np.ndarray) -> np.ndarray:
+    """``(N, 10, 3)``: hand ``h``'s keypoints, then its wrist, in its own wrist frame."""
+    W = r.wrist_poses(q)[:, h]
+    pts = np.concatenate([r.keypoints(q).positions[:, h], W[:, None, :3, 3]], axis=1)
+    return _apply(np.linalg.inv(W), pts)

@@ -274,6 +274,17 @@ class Robot:
         pos, nrm = T[..., :3, 3], T[..., :3, 2]
         return Keypoints(pos[0], nrm[0]) if single else Keypoints(pos, nrm)
 
+    def keypoint_jacobians(self, q: Any) -> np.ndarray:
+        """Geometric Jacobians of the keypoints: ``(N, H, 9, 6, dof)``, as :meth:`jacobian`
+        (world frame, linear rows then angular), hands and keypoints as in :meth:`keypoints`."""
+        qq, single = self._q(q)
+        hands = self._need_hands()
+        ids = [s for h in hands for s in h.keypoint_sites]
+        out = self._core.site_jacobians(qq, ids).reshape(
+            len(qq), len(hands), len(KEYPOINTS), 6, self.dof
+        )
+        return out[0] if single else out
+
     def jacobian(self, q: Any, site: str) -> np.ndarray:
         """Geometric Jacobian of a site: ``(N, 6, dof)``, rows linear then angular velocity in
         the world frame (MuJoCo's ``jacp`` over ``jacr``)."""
