@@ -225,6 +225,19 @@ def test_the_command_line_writes_a_demo_and_its_track(tmp_path, capsys):
     assert cli.main(["synth", str(tmp_path / "spec.json"), "--out", str(tmp_path / "y")]) == 2
 
 
+@pytest.mark.parametrize("hands, size", [(1, (0.06, 0.06, 0.06)), (2, (0.08, 0.26, 0.08))])
+def test_the_generated_hands_close_around_the_box_not_through_it(tmp_path, hands, size):
+    spec = synthetic.SynthSpec(frames=30, image_size=(48, 64), hands=hands, size=size)
+    t = truth(synthetic.generate(spec, tmp_path / "d", seed=0))
+    half = np.asarray(size) / 2
+    for side in range(2)[-hands:]:
+        kp = t["hands_sim"][:, side]  # (T, 21, 3), the true hand
+        local = np.einsum("tji,tkj->tki", t["T_sim_obj"][:, :3, :3],
+                          kp - t["T_sim_obj"][:, None, :3, 3])  # fmt: skip
+        depth_inside = np.min(half - np.abs(local), axis=-1)  # > 0 inside the box
+        assert depth_inside.max() < 2e-3, (side, depth_inside.max())
+
+
 def test_hand_drift_moves_each_whole_hand_mostly_in_depth(tmp_path):
     spec = synthetic.SynthSpec(frames=60, image_size=(48, 64), hand_jitter=0.0, hand_drift=0.02)
     p = synthetic.generate(spec, tmp_path / "d", seed=3)

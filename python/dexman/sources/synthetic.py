@@ -250,7 +250,12 @@ def _rotz(a: float) -> np.ndarray:
 def _grasp(vertices, faces, side: str, y_centre: float) -> tuple[np.ndarray, np.ndarray]:
     """Open and closed keypoints ``(21, 3)`` of a top-down grasp in the object frame: palm
     above, fingers along +x wrapping the far side, thumb on the near side, tips on the
-    surface."""
+    surface.
+
+    The open hand's thumb is already spread to the near side, above the top, as a reaching
+    hand shapes its grip: the closing (a straight blend of the two) then brings it down the
+    near side instead of through the object.
+    """
     lo, hi = vertices.min(axis=0), vertices.max(axis=0)
     R = np.diag([1.0, 1.0, 1.0])
     wrist = np.array([hi[0] - 0.085, y_centre, hi[2] + 0.018])
@@ -260,20 +265,26 @@ def _grasp(vertices, faces, side: str, y_centre: float) -> tuple[np.ndarray, np.
         err = abs(np.mean(kp[[8, 12, 16], 0]) - hi[0]) + abs(np.mean(kp[[8, 12, 16], 2]))
         if err < best_err:
             best, best_err = curl, err
+    sgn = 1.0 if side == "right" else -1.0
     closed = hand_template(best, side) @ R.T + wrist
     # The thumb opposes the fingers on the near side.
-    sgn = 1.0 if side == "right" else -1.0
-    near = np.array([lo[0], y_centre + sgn * 0.015, 0.3 * hi[2]])
-    base = closed[1]
-    for k, frac in zip((2, 3, 4), (0.4, 0.75, 1.0), strict=True):
-        mid = base + frac * (near - base)
-        mid[0] -= 0.012 * math.sin(math.pi * frac)
-        closed[k] = mid
+    _thumb_to(closed, np.array([lo[0], y_centre + sgn * 0.015, 0.3 * hi[2]]))
     tips = closed[[4, 8, 12, 16, 20]]
     on = geom.closest_points_on_mesh(tips, vertices, faces).points
     closed[[4, 8, 12, 16, 20]] = on
-    opened = hand_template(0.15, side) @ R.T + wrist + [0, 0, 0.015]
-    return opened, closed
+    opened = hand_template(0.15, side) @ R.T + wrist
+    _thumb_to(opened, np.array([lo[0] - 0.015, y_centre + sgn * 0.015, hi[2] + 0.01]))
+    return opened + np.array([0.0, 0.0, 0.015]), closed
+
+
+def _thumb_to(kp: np.ndarray, tip: np.ndarray) -> None:
+    """Bends the thumb of hand ``kp (21, 3)`` in place from its base to end at ``tip``, its
+    middle joints bowed out towards -x (away from the object's near side)."""
+    base = kp[1]
+    for k, frac in zip((2, 3, 4), (0.4, 0.75, 1.0), strict=True):
+        mid = base + frac * (tip - base)
+        mid[0] -= 0.012 * math.sin(math.pi * frac)
+        kp[k] = mid
 
 
 def _segments(kp: np.ndarray) -> np.ndarray:
