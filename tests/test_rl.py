@@ -70,9 +70,21 @@ def test_object_following_imitation_and_errors_by_hand():
     assert float(got) == pytest.approx((0.5 * 5 + 2.0 * 4) * math.exp(-400 * 1e-4), rel=1e-5)
     lift = R.lifted(torch.tensor([[[0, 0, 0.80]]]), torch.tensor([[0.78]]), 0.01)
     assert float(lift) == 1.0
+    # Held 2 cm up where the reference has set the object down: no lift bonus, unless the
+    # paper's indicator is read literally.
+    up, z0 = torch.tensor([[[0, 0, 0.80]]]), torch.tensor([[0.78]])
+    down, raised = torch.tensor([[[0, 0, 0.78]]]), torch.tensor([[[0, 0, 0.85]]])
+    literal = R.RewardConfig(lifted_with_reference=False)
+    assert float(R.lift_indicator(up, z0, down, torch.tensor([0.78]), cfg)) == 0.0
+    assert float(R.lift_indicator(up, z0, down, torch.tensor([0.78]), literal)) == 1.0
+    assert float(R.lift_indicator(up, z0, raised, torch.tensor([0.78]), cfg)) == 1.0
 
 
-@pytest.mark.parametrize("bad", [{"contact": "magic"}, {"lambda_c": -1.0}, {"w_o2": float("nan")}])
+@pytest.mark.parametrize(
+    "bad",
+    [{"contact": "magic"}, {"lambda_c": -1.0}, {"w_o2": float("nan")},
+     {"lifted_with_reference": "yes"}],
+)  # fmt: skip
 def test_bad_reward_configs_are_refused(bad):
     with pytest.raises(InvalidInputError):
         R.RewardConfig(**bad)

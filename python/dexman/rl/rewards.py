@@ -47,10 +47,21 @@ class RewardConfig:
     lambda_imit_jnt: float = 20.0
     lift_height: float = 0.01
     """An object is lifted when it is this far above its start height, metres."""
+    lifted_with_reference: bool = True
+    """The lift bonuses (``w_c2``, ``w_o2``) count only while the reference object is lifted
+    too. Read literally (False), the paper's indicator pays for holding the object up where
+    the reference sets it down: 2 cm above a target that rests on the table, the object term
+    pays ``4.1 (5 e^-1.6 + 1) ≈ 8.2`` per step against 0.6 for the object put down exactly, and
+    the contact term doubles. Policies trained that way failed at the set-down, holding the
+    object 2–3 cm up (see :func:`lift_indicator`)."""
 
     def __post_init__(self) -> None:
         if self.contact not in CONTACT_TERMS:
             raise InvalidInputError(f"contact: one of {CONTACT_TERMS}, got {self.contact!r}")
+        if not isinstance(self.lifted_with_reference, bool):
+            raise InvalidInputError(
+                f"lifted_with_reference: expected true or false, got {self.lifted_with_reference!r}"
+            )
         for k, v in self.__dict__.items():
             if isinstance(v, float) and not (v >= 0 and v < float("inf")):
                 raise InvalidInputError(f"{k}: must be finite and >= 0, got {v}")
@@ -63,6 +74,23 @@ class RewardConfig:
 def lifted(obj_pos: torch.Tensor, start_z: torch.Tensor, height: float) -> torch.Tensor:
     """``(N, O)`` float indicator: object ``o`` is ``height`` above its start."""
     return (obj_pos[..., 2] > start_z + height).float()
+
+
+def lift_indicator(
+    obj_pos: torch.Tensor,
+    start_z: torch.Tensor,
+    target_pos: torch.Tensor,
+    target_start_z: torch.Tensor,
+    cfg: RewardConfig,
+) -> torch.Tensor:
+    """``(N, O)`` float ``1^o_lifted`` of Eqs. 1–2: the object (``obj_pos (N, O, 3)``, start
+    heights ``start_z (N, O)``) is ``cfg.lift_height`` above its start, and, with
+    ``cfg.lifted_with_reference``, so is the reference object (``target_pos (N, O, 3)``,
+    ``target_start_z (O,)`` or ``(N, O)``)."""
+    lift = lifted(obj_pos, start_z, cfg.lift_height)
+    if cfg.lifted_with_reference:
+        lift = lift * lifted(target_pos, target_start_z, cfg.lift_height)
+    return lift
 
 
 def contact_attraction(

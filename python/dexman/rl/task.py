@@ -329,7 +329,9 @@ class TrackingTask:
         tgt = tt(d.targets[t])
         pos_err = (ob[..., :3, 3] - tgt[..., :3, 3]).norm(dim=-1)  # (N, O)
         rot_err = R.rotation_error(ob[..., :3, :3], tgt[..., :3, :3])
-        lift = R.lifted(ob[..., :3, 3], self.start_z, c.lift_height)
+        lift = R.lift_indicator(
+            ob[..., :3, 3], self.start_z, tgt[..., :3, 3], tt(d.targets[0, :, 2, 3]), c
+        )
         lift_factor_c = c.w_c1 + c.w_c2 * lift
         kp, nrm = tt(s.keypoints), tt(s.keypoint_normals)
         w = c.keypoint_weights()
