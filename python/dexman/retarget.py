@@ -23,12 +23,14 @@ Input: human hand keypoints in the simulator frame, ``(T, 2, 21, 3)`` metres, ha
    median of the human's over the sequence; the neural IK maps them to finger joints.
    The robot hand is not the human's: from the human's wrist frame, the Shadow thumb cannot
    reach where a human thumb opposes the fingers across an 8 cm box (its tip stops 4–6 cm short
-   of the far side). So the wrist frame is then refitted to the hand as a whole: alternately,
-   the neural IK solves the fingers for the tips seen from the current wrist frame, and a
-   weighted Kabsch fit moves the wrist frame so that the robot's keypoints (tips with weight 1;
-   wrist and MCPs, the palm, with ``palm_weight``) match the human's rescaled ones
-   (``wrist_fit_iterations`` rounds, 0 for none). The palm points keep the hand where the
-   human's is where the fingers alone leave the wrist free (a fit on tips only drifts). The
+   of the near side). So the wrist frame is then refitted to the hand as a whole: damped
+   Gauss–Newton over a rigid correction of the wrist frame and the hand's finger joints
+   together (from the neural IK's answer) matches the robot's keypoints (tips with weight 1;
+   wrist and MCPs, the palm, with ``palm_weight``) to the human's rescaled ones
+   (``wrist_fit_iterations`` steps, 0 for none). The fingers are solved exactly here, so only a
+   tip they cannot reach moves the wrist (a fit that chased the network's few-millimetre error
+   drifted by centimetres), and the palm points keep the wrist near the human's where the
+   fingers alone would leave it free. The
    correction is filtered in time like the targets and stored as ``Reference.wrist_fit``; the
    corrected frames are the IK targets, the fingertip targets stay the human's.
 4. Arm joints by damped-least-squares IK along the trajectory, each frame warm-started from the
@@ -49,6 +51,7 @@ from typing import Any
 import numpy as np
 
 from dexman import _artifacts
+from dexman import _rotations as rotations
 from dexman import robot as robot_mod
 from dexman.errors import InvalidInputError
 from dexman.neural_ik import NeuralIK, NeuralIKConfig
@@ -401,8 +404,9 @@ def _fit_wrist(r: robot_mod.Robot, h: int, layout, q: np.ndarray, target: np.nda
     sw = np.sqrt(weights)[None, :, None]
     nv = 6 + len(layout.free)
     for _ in range(iterations):
-        a = _robot_hand_points(r, h, q)  # (T, 10, 3)
-        W = r.wrist_poses(q)[:, h, :3, :3]
+        W4 = r.wrist_poses(q)[:, h]
+        a = _robot_hand_points(r, h, q, W4)  # (T, 10, 3)
+        W = W4[:, :3, :3]
         Jw = r.keypoint_jacobians(q)[:, h, :, :3][..., joints]  # (T, 9, 3, 22) world
         Jl = np.einsum("tji,tkjn->tkin", W, Jw)  # in the wrist frame
         for j1, j2 in layout.tied:  # a follower joint moves with its leader
@@ -412,7 +416,7 @@ def _fit_wrist(r: robot_mod.Robot, h: int, layout, q: np.ndarray, target: np.nda
         res = (p - target) * sw
         J = np.zeros((n, 10, 3, nv))
         J[..., :3] = np.eye(3)
-        J[..., 3:6] = -_skew(p)
+        J[..., 3:6] = -rotations.skew(p)
         J[..., 6:] = np.einsum("tij,tkjn->tkin", R, Jl)
         J = (J * sw[..., None]).reshape(n, 30, nv)
         res = res.reshape(n, 30)
@@ -426,7 +430,7 @@ def _fit_wrist(r: robot_mod.Robot, h: int, layout, q: np.ndarray, target: np.nda
         if stuck.any():
             J[..., 6:] *= ~stuck[:, None, :]
             dx = _damped_step(J, res)
-        dR = _rodrigues(dx[:, 3:6])
+        dR = rotations.exp(dx[:, 3:6])
         R = dR @ R
         t = np.einsum("tij,tj->ti", dR, t) + dx[:, :3]
         free = q[:, joints[layout.free]] + dx[:, 6:]
@@ -443,23 +447,8 @@ def _damped_step(J: np.ndarray, res: np.ndarray) -> np.ndarray:
     return -np.linalg.solve(A, np.einsum("tki,tk->ti", J, res)[..., None])[..., 0]
 
 
-def _skew(v: np.ndarray) -> np.ndarray:
-    """``(..., 3)`` → ``(..., 3, 3)`` with ``skew(v) @ u = v × u``."""
-    out = np.zeros((*v.shape, 3))
-    out[..., 0, 1], out[..., 0, 2], out[..., 1, 2] = -v[..., 2], v[..., 1], -v[..., 0]
-    out[..., 1, 0], out[..., 2, 0], out[..., 2, 1] = v[..., 2], -v[..., 1], v[..., 0]
-    return out
-
-
-def _rodrigues(w: np.ndarray) -> np.ndarray:
-    """Rotation vectors ``(N, 3)`` → matrices ``(N, 3, 3)``."""
-    th = np.linalg.norm(w, axis=-1)[:, None, None]
-    K = _skew(w / np.maximum(th[..., 0], 1e-12))
-    return np.eye(3) + np.sin(th) * K + (1 - np.cos(th)) * K @ K
-
-
-def _robot_hand_points(r: robot_mod.Robot, h: int, q: np.ndarray) -> np.ndarray:
-    """``(N, 10, 3)``: hand ``h``'s keypoints, then its wrist, in its own wrist frame."""
-    W = r.wrist_poses(q)[:, h]
+def _robot_hand_points(r: robot_mod.Robot, h: int, q: np.ndarray, W: np.ndarray) -> np.ndarray:
+    """``(N, 10, 3)``: hand ``h``'s keypoints, then its wrist, in its own wrist frame ``W
+    (N, 4, 4)`` (its world pose at ``q``)."""
     pts = np.concatenate([r.keypoints(q).positions[:, h], W[:, None, :3, 3]], axis=1)
     return _apply(np.linalg.inv(W), pts)

@@ -35,6 +35,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
+from dexman import _rotations as rotations
 from dexman import geom, sim
 from dexman import robot as robot_mod
 from dexman.errors import InvalidInputError
@@ -132,17 +133,6 @@ def _six_d(Rm: torch.Tensor) -> torch.Tensor:
     return Rm[..., :, :2].transpose(-1, -2).reshape(*Rm.shape[:-2], 6)
 
 
-def _exp(w: np.ndarray) -> np.ndarray:
-    """Rotation matrices ``(..., 3, 3)`` of rotation vectors ``(..., 3)``."""
-    th = np.linalg.norm(w, axis=-1, keepdims=True)
-    k = w / np.maximum(th, 1e-12)
-    K = np.zeros((*w.shape[:-1], 3, 3))
-    K[..., 0, 1], K[..., 0, 2], K[..., 1, 2] = -k[..., 2], k[..., 1], -k[..., 0]
-    K = K - np.swapaxes(K, -1, -2)
-    s, c = np.sin(th)[..., None], np.cos(th)[..., None]
-    return np.eye(3) + s * K + (1 - c) * K @ K
-
-
 class TrackingTask:
     """Residual tracking of a :class:`TaskData` over ``num_envs`` simulated worlds (see the
     module docstring for the contract)."""
@@ -186,6 +176,7 @@ class TrackingTask:
         self.timers = {"sim": 0.0, "ik": 0.0, "reward": 0.0}
         self.state = self.env.reset()
         self.start_z = torch.tensor(self.state.object_poses[:, :, 2, 3], dtype=torch.float32)
+        self.ref_start_z = torch.tensor(data.targets[0, :, 2, 3], dtype=torch.float32)  # (O,)
         self.num_obs = self._obs().shape[1]
 
     # ------------------------------------------------------------------ contact priors
@@ -248,7 +239,7 @@ class TrackingTask:
         )
         W = ref.wrist_poses[nxt].copy()  # (N, H, 4, 4)
         W[..., :3, 3] += self.res_pos
-        W[..., :3, :3] = _exp(self.res_rot) @ W[..., :3, :3]
+        W[..., :3, :3] = rotations.exp(self.res_rot) @ W[..., :3, :3]
         W = self.base_inv @ W
         q = self.state.q
         t0 = time.perf_counter()
@@ -329,9 +320,7 @@ class TrackingTask:
         tgt = tt(d.targets[t])
         pos_err = (ob[..., :3, 3] - tgt[..., :3, 3]).norm(dim=-1)  # (N, O)
         rot_err = R.rotation_error(ob[..., :3, :3], tgt[..., :3, :3])
-        lift = R.lift_indicator(
-            ob[..., :3, 3], self.start_z, tgt[..., :3, 3], tt(d.targets[0, :, 2, 3]), c
-        )
+        lift = R.lift_indicator(ob[..., :3, 3], self.start_z, tgt[..., :3, 3], self.ref_start_z, c)
         lift_factor_c = c.w_c1 + c.w_c2 * lift
         kp, nrm = tt(s.keypoints), tt(s.keypoint_normals)
         w = c.keypoint_weights()

@@ -28,6 +28,7 @@ from typing import Any
 
 import numpy as np
 
+from dexman import _rotations as rotations
 from dexman import geom
 from dexman.errors import InvalidInputError
 
@@ -483,7 +484,7 @@ def generate(spec: SynthSpec, out_dir: str | os.PathLike, seed: int = 0) -> Path
         P = T_cam_obj.copy()
         for i in range(n):
             w = rng.normal(0, rot / math.sqrt(3), 3)
-            P[i, :3, :3] = _rodrigues(w) @ P[i, :3, :3]
+            P[i, :3, :3] = rotations.exp(w) @ P[i, :3, :3]
             P[i, :3, 3] += rng.normal(0, trans / math.sqrt(3), 3)
         np.savez(out / "poses.npz", poses=P)
     (out / "intrinsics.json").write_text(
@@ -527,15 +528,6 @@ def _drift(rng, n: int, sigma: float, frames: float) -> np.ndarray:
         [np.convolve(w[:, h, a], k, mode="valid") for h in range(2) for a in range(3)], -1
     ).reshape(n, 2, 3)
     return d * (sigma * np.array([1 / 3, 1 / 3, 1.0]))
-
-
-def _rodrigues(w: np.ndarray) -> np.ndarray:
-    th = np.linalg.norm(w)
-    if th < 1e-12:
-        return np.eye(3)
-    k = w / th
-    Kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
-    return np.eye(3) + math.sin(th) * Kx + (1 - math.cos(th)) * Kx @ Kx
 
 
 def _write_depth(out: Path, spec: SynthSpec, depth: np.ndarray, rng) -> None:
