@@ -261,6 +261,31 @@ def test_hand_depth_bias_shifts_every_hand_along_the_viewing_axis(tmp_path):
     assert np.allclose(err, [0.0, 0.0, -0.025], atol=1e-9)  # nearer the camera, by 2.5 cm
 
 
+def test_hand_grip_error_opens_only_the_estimated_fingers(tmp_path):
+    def tips_off_surface(p, spec):
+        t = truth(p)
+        kp = np.load(p / "hands.npz")["keypoints"][:, 1]  # the right hand, camera frame
+        vs, fs = synthetic._object_mesh(spec)
+        grasped = slice(int(0.32 * spec.frames), int(0.8 * spec.frames))
+        d = []
+        for i in range(spec.frames)[grasped]:
+            T = t["T_cam_obj"][i]
+            tips = (kp[i, [4, 8, 12, 16, 20]] - T[:3, 3]) @ T[:3, :3]  # object frame
+            d.append(geom.closest_points_on_mesh(tips, vs, fs).distance)
+        return np.mean(d), kp, t["hands_cam"][:, 1]
+
+    base = dict(frames=30, image_size=(48, 64), hand_jitter=0.0)
+    spec0 = synthetic.SynthSpec(**base)
+    spec = synthetic.SynthSpec(**base, hand_grip_error=0.5)
+    d0, kp0, true0 = tips_off_surface(synthetic.generate(spec0, tmp_path / "a", seed=2), spec0)
+    d1, kp1, true1 = tips_off_surface(synthetic.generate(spec, tmp_path / "b", seed=2), spec)
+    assert d0 < 0.003 < 0.01 < d1  # the seen fingertips stand off the object
+    assert np.allclose(true0, true1)  # the hand that is rendered grasps as before
+    palm = [0, 1, 5, 9, 13, 17]  # wrist, thumb base, MCPs
+    assert np.allclose(kp1[:, palm], kp0[:, palm], atol=1e-9)
+    assert np.allclose(kp1[:3], kp0[:3], atol=1e-9)  # no error before the hand closes
+
+
 def test_bad_specs_are_refused():
     for bad in [
         dict(hands=3),
@@ -269,6 +294,7 @@ def test_bad_specs_are_refused():
         dict(depth_chunks=(4, 4)),
         dict(hand_drift=-0.01),
         dict(hand_depth_bias=float("nan")),
+        dict(hand_grip_error=1.5),
     ]:
         with pytest.raises(InvalidInputError):
             synthetic.SynthSpec(**bad)

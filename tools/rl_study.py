@@ -9,7 +9,9 @@ without retraining, an interrupted one resumes.
 ``tools/rl_study_specs/`` holds the samples' specs with video-estimator-like hand errors along
 the viewing axis: ``*_drift`` a smooth zero-mean one (``hand_drift``, 2 cm), ``*_bias`` a steady
 one (``hand_depth_bias``, every hand 2.5 cm nearer the camera than it was, so the retargeted
-hand closes beside the object). Make those demos with
+hand closes beside the object); ``*_grip`` a grip the estimator misses (``hand_grip_error``
+0.3: the grasping fingers stand 1.5–3 cm off the object, the palm where it was). Make those
+demos with
 ``dexman synth tools/rl_study_specs/box_lift_bias.json --out demos/box_lift_bias``.
 
 Independent runs share 2 cores best as separate processes, one per contact term, each with

@@ -131,6 +131,11 @@ class SynthSpec:
     from the camera: a monocular estimator that fixes a hand's depth from its apparent size
     places it consistently too far or too near, whereas the object's depth comes from another
     source (§3.2), so hand and object disagree by a steady offset. 0 for none."""
+    hand_grip_error: float = 0.0
+    """Fraction (0 to 1) of the grip that the sidecar hands miss: while a hand grasps, its
+    fingers are put this fraction of the way back from the closed grasp to the open hand, the
+    wrist and palm unchanged, as a monocular estimator regresses the fingers that the object
+    hides towards an open mean pose. The rendered hand grasps fully. 0 for none."""
     depth_noise: float = 0.001
     depth_chunks: tuple[int, int] | None = None
     """``(length, overlap)``: write depth as overlapping chunks, each with its own affine error."""
@@ -170,6 +175,8 @@ class SynthSpec:
             )
         if not (math.isfinite(self.hand_depth_bias) and abs(self.hand_depth_bias) < 0.5):
             raise InvalidInputError(f"hand_depth_bias: within ±0.5 m, got {self.hand_depth_bias}")
+        if not 0.0 <= self.hand_grip_error <= 1.0:
+            raise InvalidInputError(f"hand_grip_error: within [0, 1], got {self.hand_grip_error}")
         if self.depth_chunks is not None:
             length, overlap = self.depth_chunks
             if not 0 < overlap < length:
@@ -248,6 +255,10 @@ def _rotz(a: float) -> np.ndarray:
     return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
 
 
+_OPEN_LIFT = np.array([0.0, 0.0, 0.015])
+"""How much higher the open hand is than the closed grasp, metres (object frame)."""
+
+
 def _grasp(vertices, faces, side: str, y_centre: float) -> tuple[np.ndarray, np.ndarray]:
     """Open and closed keypoints ``(21, 3)`` of a top-down grasp in the object frame: palm
     above, fingers along +x wrapping the far side, thumb on the near side, tips on the
@@ -275,7 +286,7 @@ def _grasp(vertices, faces, side: str, y_centre: float) -> tuple[np.ndarray, np.
     closed[[4, 8, 12, 16, 20]] = on
     opened = hand_template(0.15, side) @ R.T + wrist
     _thumb_to(opened, np.array([lo[0] - 0.015, y_centre + sgn * 0.015, hi[2] + 0.01]))
-    return opened + np.array([0.0, 0.0, 0.015]), closed
+    return opened + _OPEN_LIFT, closed
 
 
 def _thumb_to(kp: np.ndarray, tip: np.ndarray) -> None:
@@ -381,13 +392,18 @@ def generate(spec: SynthSpec, out_dir: str | os.PathLike, seed: int = 0) -> Path
         grasps[side] = _grasp(vertices, faces, side, yc)
     n = spec.frames
     hands_sim = np.full((n, 2, 21, 3), np.nan)
+    seen_sim = np.full((n, 2, 21, 3), np.nan)  # the estimator's hands, before its noise
     lift_off = np.array([-0.05, 0.0, 0.14])
     for i in range(n):
         for side in sides:
             opened, closed = grasps[side]
             kp_obj = opened + close[i] * (closed - opened)
-            kp = kp_obj @ poses[i, :3, :3].T + poses[i, :3, 3]
-            hands_sim[i, ("left", "right").index(side)] = kp + (1 - approach[i]) * lift_off
+            # The open shape on the closed grasp's wrist: opening the fingers moves no palm point.
+            missed = spec.hand_grip_error * close[i] * (opened - _OPEN_LIFT - closed)
+            h = ("left", "right").index(side)
+            for arr, k in ((hands_sim, kp_obj), (seen_sim, kp_obj + missed)):
+                kp = k @ poses[i, :3, :3].T + poses[i, :3, 3]
+                arr[i, h] = kp + (1 - approach[i]) * lift_off
     # Camera.
     H, W = spec.image_size
     f = W / 2 / math.tan(spec.fov / 2)
@@ -465,7 +481,8 @@ def generate(spec: SynthSpec, out_dir: str | os.PathLike, seed: int = 0) -> Path
     _write_depth(out, spec, depth_true, rng)
     (out / "task.txt").write_text(task_text(spec) + "\n")
     # Sidecars in the camera frame.
-    noisy = hands_cam + rng.normal(0, spec.hand_jitter, hands_cam.shape)
+    seen_cam = seen_sim @ T_cam_sim[:3, :3].T + T_cam_sim[:3, 3]
+    noisy = seen_cam + rng.normal(0, spec.hand_jitter, hands_cam.shape)
     if spec.hand_drift > 0:
         noisy += _drift(rng, n, spec.hand_drift, spec.hand_drift_frames)[:, :, None]
     noisy[..., 2] += spec.hand_depth_bias  # camera z is the viewing axis
