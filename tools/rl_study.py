@@ -31,6 +31,7 @@ import torch
 
 from dexman import geom, perception, pipeline
 from dexman.rl import runs
+from dexman.rl.rewards import RewardConfig
 from dexman.sources import load_demo
 
 
@@ -54,11 +55,28 @@ def main() -> None:
     ap.add_argument("--rollouts", type=int, default=10)
     ap.add_argument("--hold", type=int, default=None, help="TaskConfig.hold_steps")
     ap.add_argument("--threads", type=int, default=None, help="torch and geometry threads")
+    ap.add_argument(
+        "--reward",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="a RewardConfig weight, e.g. w_tip=0.125 (repeatable; named in the run folder)",
+    )
     ap.add_argument("--out", required=True)
     args = ap.parse_args()
     if args.threads:
         geom.set_num_threads(args.threads)
         torch.set_num_threads(args.threads)
+    weights = {}
+    for item in args.reward:
+        key, _, value = item.partition("=")
+        if not isinstance(getattr(RewardConfig(), key, None), float):
+            raise SystemExit(f"--reward {item}: expected KEY=VALUE, KEY a RewardConfig weight")
+        try:
+            weights[key] = float(value)
+        except ValueError:
+            raise SystemExit(f"--reward {item}: {value!r} is not a number") from None
+    tag = "".join(f"-{k}{v:g}" for k, v in weights.items())
     results = []
     for demo in args.demos:
         name = Path(demo).name
@@ -66,14 +84,14 @@ def main() -> None:
         data = pipeline.task_data(track)
         for contact in args.contact:
             base = runs.TrainConfig(num_envs=args.num_envs, updates=args.updates, seed=args.seed)
-            rewards = dataclasses.replace(base.task.rewards, contact=contact)
+            rewards = dataclasses.replace(base.task.rewards, contact=contact, **weights)
             task = dataclasses.replace(base.task, rewards=rewards)
             if args.hold is not None:
                 task = dataclasses.replace(task, hold_steps=args.hold)
             cfg = dataclasses.replace(base, task=task)
             # A run folder resumes with its own saved config (all but the number of updates), so
             # the seed is in its name, and other envs are refused rather than silently ignored.
-            run = Path(args.out) / f"{name}-{contact}-hold{task.hold_steps}-seed{args.seed}"
+            run = Path(args.out) / f"{name}-{contact}{tag}-hold{task.hold_steps}-seed{args.seed}"
             saved = run / "config.json"
             if saved.exists() and json.loads(saved.read_text())["num_envs"] != args.num_envs:
                 raise SystemExit(f"{run}: trained with other --num-envs; use another --out")
@@ -82,7 +100,8 @@ def main() -> None:
             steps = cfg.ppo.horizon * cfg.num_envs
             seconds = sum(steps / r["env_steps_per_s"] for r in log)  # over all sessions
             res = runs.evaluate(run, args.rollouts, seed=args.seed)
-            row = {"demo": name, "contact": contact, "train_seconds": seconds} | res
+            row = {"demo": name, "contact": contact, "weights": weights, "train_seconds": seconds}
+            row |= res
             row["train_success_by_tenth"] = learning_curve(log)
             print(json.dumps(row), flush=True)
             results.append(row)
