@@ -126,6 +126,18 @@ def test_the_hold_keeps_the_last_targets(data):
         TaskConfig(hold_steps=-1)
 
 
+def test_the_observation_does_not_depend_on_the_hold(data):
+    """Evaluation runs without the training hold: a policy must see the same observation at
+    the same frame (a phase over the episode ran 23/33 as fast in evaluation)."""
+    obs = []
+    for hold in (0, 10):
+        task = TrackingTask(data, num_envs=1, config=TaskConfig(hold_steps=hold))
+        task.reset()
+        task.t[:] = 12
+        obs.append(task._obs())
+    assert torch.equal(obs[0], obs[1])
+
+
 def test_the_contact_prior_pairs_fingertips_with_the_surface_not_the_corners(data):
     """The generator's box is 8 corners: without subdividing, a fingertip on a face's middle
     is farther than τ from every vertex and gets no pair."""

@@ -14,7 +14,8 @@ The VecEnv contract (shapes for ``N`` environments; torch float32 on the CPU):
 Observations (Tab. 6, plus the accumulated residuals, scaled by their bounds): joint
 positions and velocities, the reference's finger joints at the next frame, the current and
 reference wrist poses (position + 6-D rotation per hand), the object's pose and its target at
-the next frame (position + 6-D rotation per object), the episode phase ``t / T``.
+the next frame (position + 6-D rotation per object), the reference phase ``t / (T - 1)`` for a
+reference of ``T`` frames (past 1 in the hold).
 
 Actions per hand: ``Δx`` (3), ``Δω`` (3), ``Δθ`` (that hand's finger joints), each scaled and
 **accumulated** over the episode (clipped to ``max_residual_*``). The wrist target is the
@@ -303,7 +304,9 @@ class TrackingTask:
             _six_d(ob[..., :3, :3]).flatten(1),
             tgt[..., :3, 3].flatten(1),
             _six_d(tgt[..., :3, :3]).flatten(1),
-            tt(self.t / self.max_episode_length)[:, None],
+            # The reference's phase, not the episode's: evaluation runs without the training
+            # hold, and a policy must see the same phase at the same frame in both.
+            tt(self.t / (len(ref) - 1))[:, None],
             # The accumulated residuals are part of the state: without them the policy cannot
             # tell how far it has moved off the reference, nor undo it (e.g. at a release).
             tt(self.res_pos).flatten(1) / c.max_residual_pos,
