@@ -233,6 +233,13 @@ def test_a_run_checkpoints_resumes_and_evaluates(data, tmp_path):
     assert res["updates"] == 3 and 0 <= res["success_rate"] <= 1
     with pytest.raises(InvalidInputError):
         train(None, tmp_path / "empty", None)
+    # A run trained on an older observation layout is refused, not run on the wrong inputs.
+    saved = json.loads((run / "config.json").read_text())
+    del saved["observation_layout"]
+    (run / "config.json").write_text(json.dumps(saved))
+    for again in (lambda: evaluate(run, rollouts=1), lambda: train(None, run, TrainConfig())):
+        with pytest.raises(InvalidInputError, match="observation layout 1"):
+            again()
 
 
 def test_the_command_line_trains_and_evaluates(data, tmp_path, capsys):

@@ -52,6 +52,7 @@ class TrainConfig:
     @classmethod
     def from_dict(cls, d: dict) -> TrainConfig:
         d = dict(d)
+        d.pop("observation_layout", None)  # a run's mark, checked where runs are read
         try:
             task = dict(d.pop("task", {}))
             rewards = RewardConfig(**task.pop("rewards", {}))
@@ -61,6 +62,21 @@ class TrainConfig:
             return cls(ppo=PPOConfig(**ppo), task=TaskConfig(rewards=rewards, **task), **d)
         except TypeError as exc:
             raise InvalidInputError(f"config: {exc}") from exc
+
+
+OBSERVATION_LAYOUT = 2
+"""The task's observation layout, kept in each run's ``config.json``: a policy is only resumed
+or evaluated on the layout it was trained on. 2: the phase entry is the reference's; 1 (runs
+without the mark): it was the episode's, which evaluation ran faster than training."""
+
+
+def _check_layout(run: Path, saved: dict) -> None:
+    got = saved.get("observation_layout", 1)
+    if got != OBSERVATION_LAYOUT:
+        raise InvalidInputError(
+            f"{run}: trained on observation layout {got}, this dexman's is "
+            f"{OBSERVATION_LAYOUT}; train the run again"
+        )
 
 
 PRESETS = {
@@ -88,9 +104,11 @@ def load_task(run: Path) -> TaskData:
 
 def _saved_config(run: Path) -> TrainConfig:
     try:
-        return TrainConfig.from_dict(json.loads((run / "config.json").read_text()))
+        saved = json.loads((run / "config.json").read_text())
     except (OSError, ValueError) as exc:
         raise InvalidInputError(f"{run}: not a training run (config.json: {exc})") from exc
+    _check_layout(run, saved)
+    return TrainConfig.from_dict(saved)
 
 
 def _atomic_torch_save(obj, path: Path) -> None:
@@ -148,19 +166,16 @@ def train(
     run.mkdir(parents=True, exist_ok=True)
     ckpt = run / "checkpoint.pt"
     if resume and ckpt.exists():
-        saved = json.loads((run / "config.json").read_text())
-        config = (
-            TrainConfig.from_dict(saved)
-            if config is None
-            else dataclasses.replace(TrainConfig.from_dict(saved), updates=config.updates)
-        )
+        saved = _saved_config(run)
+        config = saved if config is None else dataclasses.replace(saved, updates=config.updates)
         data = load_task(run)
     elif data is None:
         raise InvalidInputError(f"{run}: nothing to resume and no task given")
     else:
         config = config or TrainConfig()
         save_task(data, run)
-        (run / "config.json").write_text(json.dumps(config.to_dict(), indent=2))
+        saved = config.to_dict() | {"observation_layout": OBSERVATION_LAYOUT}
+        (run / "config.json").write_text(json.dumps(saved, indent=2))
         (run / "log.jsonl").unlink(missing_ok=True)
     task = TrackingTask(data, config.num_envs, config.seed, config.task)
     ppo = PPO(task, config.ppo, config.seed)
