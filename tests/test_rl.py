@@ -128,7 +128,7 @@ def test_the_hold_keeps_the_last_targets(data):
 
 def test_the_observation_does_not_depend_on_the_hold(data):
     """Evaluation runs without the training hold: a policy must see the same observation at
-    the same frame (a phase over the episode ran 23/33 as fast in evaluation)."""
+    the same frame (a phase over the episode ran 33/23 as fast in evaluation)."""
     obs = []
     for hold in (0, 10):
         task = TrackingTask(data, num_envs=1, config=TaskConfig(hold_steps=hold))

@@ -10,7 +10,7 @@ without retraining, an interrupted one resumes.
 the viewing axis: ``*_drift`` a smooth zero-mean one (``hand_drift``, 2 cm), ``*_bias`` a steady
 one (``hand_depth_bias``, every hand 2.5 cm nearer the camera than it was, so the retargeted
 hand closes beside the object); ``*_grip`` a grip the estimator misses (``hand_grip_error``
-0.3: the grasping fingers stand 1.5–3 cm off the object, the palm where it was). Make those
+0.3: the grasping fingertips stand 0.4–2.8 cm off the object, the palm where it was). Make those
 demos with
 ``dexman synth tools/rl_study_specs/box_lift_bias.json --out demos/box_lift_bias``.
 

@@ -166,16 +166,16 @@ def train(
     run.mkdir(parents=True, exist_ok=True)
     ckpt = run / "checkpoint.pt"
     if resume and ckpt.exists():
-        saved = _saved_config(run)
-        config = saved if config is None else dataclasses.replace(saved, updates=config.updates)
+        kept = _saved_config(run)
+        config = kept if config is None else dataclasses.replace(kept, updates=config.updates)
         data = load_task(run)
     elif data is None:
         raise InvalidInputError(f"{run}: nothing to resume and no task given")
     else:
         config = config or TrainConfig()
         save_task(data, run)
-        saved = config.to_dict() | {"observation_layout": OBSERVATION_LAYOUT}
-        (run / "config.json").write_text(json.dumps(saved, indent=2))
+        marked = config.to_dict() | {"observation_layout": OBSERVATION_LAYOUT}
+        (run / "config.json").write_text(json.dumps(marked, indent=2))
         (run / "log.jsonl").unlink(missing_ok=True)
     task = TrackingTask(data, config.num_envs, config.seed, config.task)
     ppo = PPO(task, config.ppo, config.seed)
