@@ -31,6 +31,16 @@ class RewardConfig:
     w_palm: float = 2.0
     gamma: float = 1.0
     lambda_c: float = 400.0
+    depth_tip: float = 0.0065
+    depth_palm: float = 0.011
+    """The contact terms measure each keypoint this far (m) inside the hand, along its inward
+    normal: at the fingertip's centreline (``depth_tip``) and at the MCP joint's depth
+    (``depth_palm``) of the built-in robot, whose keypoint sites lie on the skin. At a skin
+    site Eq. 1's directional factor ``1 + γ⟨n, d̂⟩`` is 2 only with a gap between keypoint and
+    vertex and at most 1 once they touch, so it paid most for a hand hovering about 1 cm off
+    its vertices: policies trained that way kept the palms there, unloaded, and never lifted a
+    two-hand box. From inside the hand the vertex lies ahead along ``n`` when the skin touches
+    it, and touching pays most. 0 measures at the sites."""
     w_c1: float = 1.0
     w_c2: float = 1.0
     w_obj_pos: float = 5.0
@@ -69,6 +79,12 @@ class RewardConfig:
     def keypoint_weights(self, device=None) -> torch.Tensor:
         """``(9,)`` ``w_c^j``: fingertips then palm keypoints."""
         return torch.tensor([self.w_tip] * 5 + [self.w_palm] * 4, device=device)
+
+    def contact_points(self, kp: torch.Tensor, normals: torch.Tensor) -> torch.Tensor:
+        """Where the contact terms measure the keypoints ``kp (N, H, 9, 3)`` with outward
+        normals ``normals (N, H, 9, 3)``: ``depth_tip`` / ``depth_palm`` m inside the hand."""
+        depth = torch.tensor([self.depth_tip] * 5 + [self.depth_palm] * 4, dtype=kp.dtype)
+        return kp - depth[:, None] * normals
 
 
 def lifted(obj_pos: torch.Tensor, start_z: torch.Tensor, height: float) -> torch.Tensor:

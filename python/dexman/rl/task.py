@@ -325,7 +325,8 @@ class TrackingTask:
         rot_err = R.rotation_error(ob[..., :3, :3], tgt[..., :3, :3])
         lift = R.lift_indicator(ob[..., :3, 3], self.start_z, tgt[..., :3, 3], self.ref_start_z, c)
         lift_factor_c = c.w_c1 + c.w_c2 * lift
-        kp, nrm = tt(s.keypoints), tt(s.keypoint_normals)
+        nrm = tt(s.keypoint_normals)
+        kp = c.contact_points(tt(s.keypoints), nrm)
         w = c.keypoint_weights()
         terms: dict[str, np.ndarray] = {}
         if c.contact == "dexman":
