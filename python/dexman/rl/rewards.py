@@ -35,12 +35,14 @@ class RewardConfig:
     depth_palm: float = 0.011
     """The contact terms measure each keypoint this far (m) inside the hand, along its inward
     normal: at the fingertip's centreline (``depth_tip``) and at the MCP joint's depth
-    (``depth_palm``) of the built-in robot, whose keypoint sites lie on the skin. At a skin
-    site Eq. 1's directional factor ``1 + γ⟨n, d̂⟩`` is 2 only with a gap between keypoint and
-    vertex and at most 1 once they touch, so it paid most for a hand hovering about 1 cm off
-    its vertices: policies trained that way kept the palms there, unloaded, and never lifted a
-    two-hand box. From inside the hand the vertex lies ahead along ``n`` when the skin touches
-    it, and touching pays most. 0 measures at the sites."""
+    (``depth_palm``) of the built-in robot, whose keypoint sites lie on the skin (1-2 mm
+    under it). At a site on the skin Eq. 1's directional factor ``1 + γ⟨n, d̂⟩`` nears 2 only
+    with a gap between keypoint and vertex: once the skin touches, ``d̂`` turns sideways
+    (factor near 1), or backwards where it presses in (near 0). So the term paid most for a
+    hand hovering about 1 cm off its vertices: policies trained that way kept their palms 1-2
+    cm off the prior's vertices, unloaded. From inside the hand the vertex lies ahead along
+    ``n`` when the skin touches it, and touching pays most (the palms then pressed on them
+    with 10-55 N). 0 measures at the sites."""
     w_c1: float = 1.0
     w_c2: float = 1.0
     w_obj_pos: float = 5.0
