@@ -14,7 +14,7 @@ from dexman import cli, geom, perception, pipeline
 from dexman.errors import InvalidInputError
 from dexman.rl import rewards as R
 from dexman.rl.ppo import PPO, PPOConfig
-from dexman.rl.runs import TrainConfig, _saved_config, evaluate, train
+from dexman.rl.runs import TrainConfig, evaluate, train
 from dexman.rl.task import TaskConfig, TrackingTask
 from dexman.sources import MocapDemo, synthetic
 
@@ -54,11 +54,11 @@ def test_contact_attraction_matches_eq_1_by_hand():
 
 
 @pytest.mark.parametrize("keypoint", [0, 5])  # a fingertip, a palm keypoint
-def test_contact_attraction_pays_most_for_touching_the_vertex(keypoint):
-    """A keypoint site on the skin, its normal facing a vertex on a face: the Eq. 1 term with
-    the default contact points pays more for the skin on the vertex (or 2.5 mm beside it, half
-    the prior's vertex spacing) than for a hand hovering 0.5-2 cm off. Measured at the sites
-    themselves, it is the other way."""
+def test_contact_points_inside_the_hand_make_touching_the_vertex_pay_most(keypoint):
+    """A keypoint site on the skin, its normal facing a vertex on a face. Measured at the site
+    (the default), the Eq. 1 term pays more for a hand hovering 0.5-2 cm off than for the skin
+    on the vertex (or 2.5 mm beside it, half the prior's vertex spacing); measured at the
+    finger's centreline or the MCP joint's depth, it is the other way."""
     nrm = torch.zeros(1, 1, 9, 3)
     nrm[..., 2] = 1.0
     v = torch.zeros(1, 1, 9, 1, 3)  # the face is z = 0, its vertex at the origin
@@ -71,8 +71,8 @@ def test_contact_attraction_pays_most_for_touching_the_vertex(keypoint):
         p = cfg.contact_points(kp, nrm)
         return float(R.contact_attraction(p, nrm, v, prior, cfg.keypoint_weights(), 1.0, 400.0))
 
-    for cfg, touching_wins in ((R.RewardConfig(), True),
-                               (R.RewardConfig(depth_tip=0.0, depth_palm=0.0), False)):  # fmt: skip
+    inside = R.RewardConfig(depth_tip=0.0065, depth_palm=0.011)
+    for cfg, touching_wins in ((R.RewardConfig(), False), (inside, True)):
         for side in (0.0, 0.0025):
             touch = paid(cfg, side, 0.0)
             hover = max(paid(cfg, side, g) for g in (0.005, 0.01, 0.015, 0.02))
@@ -259,13 +259,6 @@ def test_a_run_checkpoints_resumes_and_evaluates(data, tmp_path):
     assert res["updates"] == 3 and 0 <= res["success_rate"] <= 1
     with pytest.raises(InvalidInputError):
         train(None, tmp_path / "empty", None)
-    # A run saved before the contact points' depths existed resumes with the sites it used.
-    saved = json.loads((run / "config.json").read_text())
-    assert saved["task"]["rewards"]["depth_palm"] == R.RewardConfig().depth_palm > 0
-    for key in ("depth_tip", "depth_palm"):
-        del saved["task"]["rewards"][key]
-    (run / "config.json").write_text(json.dumps(saved))
-    assert _saved_config(run).task.rewards.depth_palm == 0.0
     # A run trained on an older observation layout is refused, not run on the wrong inputs.
     saved = json.loads((run / "config.json").read_text())
     del saved["observation_layout"]

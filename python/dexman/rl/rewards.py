@@ -31,18 +31,19 @@ class RewardConfig:
     w_palm: float = 2.0
     gamma: float = 1.0
     lambda_c: float = 400.0
-    depth_tip: float = 0.0065
-    depth_palm: float = 0.011
-    """The contact terms measure each keypoint this far (m) inside the hand, along its inward
-    normal: at the fingertip's centreline (``depth_tip``) and at the MCP joint's depth
-    (``depth_palm``) of the built-in robot, whose keypoint sites lie on the skin (1-2 mm
-    under it). At a site on the skin Eq. 1's directional factor ``1 + γ⟨n, d̂⟩`` nears 2 only
-    with a gap between keypoint and vertex: once the skin touches, ``d̂`` turns sideways
-    (factor near 1), or backwards where it presses in (near 0). So the term paid most for a
-    hand hovering about 1 cm off its vertices: policies trained that way kept their palms 1-2
-    cm off the prior's vertices, unloaded. From inside the hand the vertex lies ahead along
-    ``n`` when the skin touches it, and touching pays most (the palms then pressed on them
-    with 10-55 N). 0 measures at the sites."""
+    depth_tip: float = 0.0
+    depth_palm: float = 0.0
+    """Measure the keypoints this far (m) inside the hand, along their inward normals, in the
+    contact terms; 0 measures at the sites. The built-in robot's sites lie on the skin (1-2 mm
+    under it). There Eq. 1's directional factor ``1 + γ⟨n, d̂⟩`` nears 2 only with a gap
+    between keypoint and vertex: once the skin touches, ``d̂`` turns sideways (factor near 1),
+    or backwards where it presses in (near 0), so the term pays most for a hand hovering about
+    1 cm off its vertices. Policies trained so kept their palms 1-2 cm off the prior's
+    vertices, unloaded. With 0.0065 and 0.011 (that robot's fingertip centreline and MCP joint
+    depth) touching pays most and the palms pressed on them with 10-55 N. But on our drifting
+    hand demos those policies learned no better (box lift: 11 of 20 rollouts either way) or
+    worse (cylinder: 5 against 9; two-hand box: no lift in 300 updates, in two seeds), so the
+    default keeps the sites."""
     w_c1: float = 1.0
     w_c2: float = 1.0
     w_obj_pos: float = 5.0

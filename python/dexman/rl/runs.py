@@ -108,10 +108,6 @@ def _saved_config(run: Path) -> TrainConfig:
     except (OSError, ValueError) as exc:
         raise InvalidInputError(f"{run}: not a training run (config.json: {exc})") from exc
     _check_layout(run, saved)
-    rewards = saved.setdefault("task", {}).setdefault("rewards", {})
-    for key in ("depth_tip", "depth_palm"):
-        # Runs saved before the contact terms measured inside the hand resume as trained.
-        rewards.setdefault(key, 0.0)
     return TrainConfig.from_dict(saved)
 
 
