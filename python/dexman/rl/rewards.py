@@ -40,7 +40,7 @@ class RewardConfig:
     or backwards where it presses in (near 0), so the term pays most for a hand hovering about
     1 cm off its vertices. Policies trained so kept their palms 1-2 cm off the prior's
     vertices, unloaded. With 0.0065 and 0.011 (that robot's fingertip centreline and MCP joint
-    depth) touching pays most and the palms pressed on them with 10-55 N. But on our drifting
+    depth) touching pays most and the palms pressed on them, with up to 55 N. But on our drifting
     hand demos those policies learned no better (box lift: 11 of 20 rollouts either way) or
     worse (cylinder: 5 against 9; two-hand box: no lift in 300 updates, in two seeds), so the
     default keeps the sites."""
