@@ -86,7 +86,9 @@ class RewardConfig:
     def contact_points(self, kp: torch.Tensor, normals: torch.Tensor) -> torch.Tensor:
         """Where the contact terms measure the keypoints ``kp (N, H, 9, 3)`` with outward
         normals ``normals (N, H, 9, 3)``: ``depth_tip`` / ``depth_palm`` m inside the hand."""
-        depth = torch.tensor([self.depth_tip] * 5 + [self.depth_palm] * 4, dtype=kp.dtype)
+        depth = torch.tensor(
+            [self.depth_tip] * 5 + [self.depth_palm] * 4, dtype=kp.dtype, device=kp.device
+        )
         return kp - depth[:, None] * normals
 
 
