@@ -81,15 +81,18 @@ class RewardConfig:
 
     def keypoint_weights(self, device=None) -> torch.Tensor:
         """``(9,)`` ``w_c^j``: fingertips then palm keypoints."""
-        return torch.tensor([self.w_tip] * 5 + [self.w_palm] * 4, device=device)
+        return _per_keypoint(self.w_tip, self.w_palm, device=device)
 
     def contact_points(self, kp: torch.Tensor, normals: torch.Tensor) -> torch.Tensor:
         """Where the contact terms measure the keypoints ``kp (N, H, 9, 3)`` with outward
         normals ``normals (N, H, 9, 3)``: ``depth_tip`` / ``depth_palm`` m inside the hand."""
-        depth = torch.tensor(
-            [self.depth_tip] * 5 + [self.depth_palm] * 4, dtype=kp.dtype, device=kp.device
-        )
+        depth = _per_keypoint(self.depth_tip, self.depth_palm, dtype=kp.dtype, device=kp.device)
         return kp - depth[:, None] * normals
+
+
+def _per_keypoint(tip: float, palm: float, **kw) -> torch.Tensor:
+    """``(9,)``: ``tip`` for the five fingertips, then ``palm`` for the four MCP keypoints."""
+    return torch.tensor([tip] * 5 + [palm] * 4, **kw)
 
 
 def lifted(obj_pos: torch.Tensor, start_z: torch.Tensor, height: float) -> torch.Tensor:
