@@ -246,20 +246,30 @@ def test_the_ray_executor(tmp_path, demo_src):
 
 
 def test_the_bundled_samples_regenerate_from_their_specs(tmp_path):
+    """The samples regenerate from their specs on any machine of this kind. Floats are
+    compared to 1e-12 (another CPU's BLAS kernels round differently, by about 1e-16); the
+    depth and mask images quantise those floats, so a value on a rounding edge may land on
+    the next millimetre or flip a mask pixel, on at most a few pixels."""
     samples = Path(__file__).parent.parent / "datasets" / "samples"
     spec = samples / "box_lift" / "spec.json"
     assert run_cli("synth", spec, "--out", tmp_path / "again") == 0
     for name in ("hands.npz", "body.npz"):
         with np.load(samples / "box_lift" / name) as a, np.load(tmp_path / "again" / name) as b:
+            assert sorted(a.files) == sorted(b.files)
             for k in a.files:
-                np.testing.assert_array_equal(a[k], b[k])
+                assert a[k].shape == b[k].shape and a[k].dtype == b[k].dtype
+                np.testing.assert_allclose(b[k], a[k], rtol=1e-12, atol=1e-12, err_msg=k)
     assert (tmp_path / "again" / "task.txt").read_text() == "lift the box with the right hand\n"
     import cv2
 
     for f in ("depth/000030.png", "masks/000030.png"):
-        a = cv2.imread(str(samples / "box_lift" / f), cv2.IMREAD_UNCHANGED)
-        b = cv2.imread(str(tmp_path / "again" / f), cv2.IMREAD_UNCHANGED)
-        np.testing.assert_array_equal(a, b)
+        a = cv2.imread(str(samples / "box_lift" / f), cv2.IMREAD_UNCHANGED).astype(np.int64)
+        b = cv2.imread(str(tmp_path / "again" / f), cv2.IMREAD_UNCHANGED).astype(np.int64)
+        assert a.shape == b.shape
+        step = 1 if f.startswith("depth") else 255  # one millimetre; one mask pixel flipped
+        diff = np.abs(a - b)
+        assert diff.max() <= step, f
+        assert np.count_nonzero(diff) <= 1e-3 * a.size, f
 
 
 def test_a_run_stopped_between_two_episodes_of_a_demo_completes_it(tmp_path, demo_src):
