@@ -16,10 +16,11 @@ from pathlib import Path
 
 import numpy as np
 
-from dexman import perception, pipeline
+from dexman import perception
 from dexman.geom import get_num_threads
 from dexman.rl.runs import TrainConfig, train
 from dexman.sources import MocapDemo, synthetic
+from dexman.stages.train import task_data
 
 from _common import main
 
@@ -31,7 +32,7 @@ def run(quick: bool) -> dict:
         t = np.load(p / "truth.npz")
         demo = MocapDemo(p, "d", t["hands_sim"], t["vertices"], t["faces"], t["T_sim_obj"],
                          30.0, 0.75)  # fmt: skip
-        data = pipeline.task_data(perception.perceive(demo), place=False)
+        data = task_data(perception.perceive(demo), place_object=False)
         cfg = TrainConfig(num_envs=envs, updates=updates, checkpoint_every=10**6)
         rows = []
         train(data, Path(tmp) / "run", cfg, resume=False, log=lambda m: None)

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from dexman import cli, curate, datasets
+from dexman import cli, curate, datasets, executors
 from dexman.sources import synthetic
 
 pytestmark = pytest.mark.slow
@@ -305,5 +305,5 @@ def test_a_worker_killed_mid_message_reads_as_the_end_of_its_pipe():
     os.write(send.fileno(), (100).to_bytes(4, "big", signed=True) + b"x" * 10)
     send.close()
     lines: list[str] = []
-    assert curate._drain(recv, lines.append) is False
+    assert executors._drain(recv, lines.append) is False
     assert lines == ["perceive done"]

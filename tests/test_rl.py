@@ -10,13 +10,14 @@ import numpy as np
 import pytest
 import torch
 
-from dexman import cli, geom, perception, pipeline
+from dexman import cli, geom, perception
 from dexman.errors import InvalidInputError
 from dexman.rl import rewards as R
 from dexman.rl.ppo import PPO, PPOConfig
 from dexman.rl.runs import TrainConfig, evaluate, train
 from dexman.rl.task import TaskConfig, TrackingTask
 from dexman.sources import MocapDemo, synthetic
+from dexman.stages.train import task_data
 
 TINY_PPO = PPOConfig(hidden=(32, 32), horizon=8, minibatch=32, epochs=2)
 
@@ -29,7 +30,7 @@ def data(tmp_path_factory):
     t = np.load(p / "truth.npz")
     demo = MocapDemo(p, "d", t["hands_sim"], t["vertices"], t["faces"], t["T_sim_obj"], 30.0,
                      0.75)  # fmt: skip
-    return pipeline.task_data(perception.perceive(demo), place=False)
+    return task_data(perception.perceive(demo), place_object=False)
 
 
 # ------------------------------------------------------------------------------ rewards

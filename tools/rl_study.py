@@ -29,10 +29,11 @@ from pathlib import Path
 
 import torch
 
-from dexman import geom, perception, pipeline
+from dexman import geom, perception
 from dexman.rl import runs
 from dexman.rl.rewards import RewardConfig
 from dexman.sources import load_demo
+from dexman.stages.train import task_data
 
 
 def learning_curve(log: list[dict], parts: int = 10) -> list[float | None]:
@@ -81,7 +82,7 @@ def main() -> None:
     for demo in args.demos:
         name = Path(demo).name
         track = perception.perceive(load_demo(demo))
-        data = pipeline.task_data(track)
+        data = task_data(track)
         for contact in args.contact:
             base = runs.TrainConfig(num_envs=args.num_envs, updates=args.updates, seed=args.seed)
             rewards = dataclasses.replace(base.task.rewards, contact=contact, **weights)

@@ -100,8 +100,8 @@ def _load_track(src: Path):
 def _train(args) -> int:
     import dataclasses
 
-    from dexman import pipeline
     from dexman.rl import runs as rl_train
+    from dexman.stages.train import task_data
 
     src, out = Path(args.source), Path(args.out)
     base = _config(args, rl_train.PRESETS, rl_train.TrainConfig)
@@ -115,7 +115,7 @@ def _train(args) -> int:
         rewards = dataclasses.replace(cfg.task.rewards, contact=args.contact)
         cfg = dataclasses.replace(cfg, task=dataclasses.replace(cfg.task, rewards=rewards))
     resuming = not args.no_resume and (out / "checkpoint.pt").exists()
-    data = None if resuming else pipeline.task_data(_load_track(src))
+    data = None if resuming else task_data(_load_track(src))
     last = rl_train.train(data, out, cfg, resume=not args.no_resume)
     print(f"trained {last.get('update')} updates -> {out} (log.jsonl, curve.png, checkpoint.pt)")
     return 0

@@ -26,7 +26,8 @@ from typing import Any
 import numpy as np
 
 from dexman._artifacts import atomic_write
-from dexman.errors import DexmanError, InvalidInputError
+from dexman.errors import DatasetError, InvalidInputError
+from dexman.robot import DEFAULT_ROBOT
 
 __all__ = ["DatasetError", "DatasetWriter", "SkillDataset", "check_writable", "load"]
 
@@ -34,10 +35,6 @@ CODEBASE_VERSION = "v3.0"
 DATA_PATH = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
 EPISODES_PATH = "meta/episodes/chunk-000/file-000.parquet"
 INDEX_COLUMNS = ("timestamp", "frame_index", "episode_index", "index", "task_index")
-
-
-class DatasetError(DexmanError):
-    """A dataset folder could not be read or written: the path and why."""
 
 
 def _write_table(table, path: Path) -> None:
@@ -77,7 +74,7 @@ class DatasetWriter:
         root: str | os.PathLike,
         fps: float,
         *,
-        robot_type: str = "g1_shadow",
+        robot_type: str = DEFAULT_ROBOT,
         max_file_mb: float = 100.0,
         chunks_size: int = 1000,
     ) -> None:

@@ -9,7 +9,9 @@ from __future__ import annotations
 
 __all__ = [
     "ConvergenceError",
+    "DatasetError",
     "DegenerateGeometryError",
+    "DemoError",
     "DexmanError",
     "InvalidInputError",
     "RobotModelError",
@@ -41,3 +43,12 @@ class ConvergenceError(DexmanError, RuntimeError):
 
 class RobotModelError(DexmanError, ValueError):
     """A robot description (MJCF) could not be read; the message names the file and element."""
+
+
+class DemoError(DexmanError):
+    """A demo could not be read, or lacks what a stage needs: the file and, where it applies,
+    the frame or the missing sidecar."""
+
+
+class DatasetError(DexmanError):
+    """A dataset folder could not be read or written: the path and why."""

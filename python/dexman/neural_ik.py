@@ -6,8 +6,8 @@ Coupled joints: J1 and J2 of the index, middle, ring and little fingers share on
 real Shadow hand; samples draw them equal and the network predicts one value for both, so the
 hand has 18 independent finger values (22 joints).
 
-Training is deterministic for a seed on a given machine and thread count, takes well under a
-minute on two CPU cores with the defaults, and is cached: :meth:`NeuralIK.load_or_train` keeps
+Training is deterministic for a seed on a given machine and thread count, and is cached:
+:meth:`NeuralIK.load_or_train` keeps
 the weights under ``$DEXMAN_CACHE_DIR`` (default ``~/.cache/dexman``) keyed by the robot
 description, the hand and the configuration, so it runs once per machine.
 """

@@ -104,7 +104,7 @@ def render_episode(
 
     ep = dataset.episode(episode)
     meta = ep["meta"]
-    robot = robot_mod.load(dataset.info.get("robot_type", "g1_shadow"))
+    robot = robot_mod.load(dataset.info.get("robot_type", robot_mod.DEFAULT_ROBOT))
     mesh_path = dataset.root / meta["object_mesh"]
     try:
         obj = trimesh.load(mesh_path, force="mesh", process=False)

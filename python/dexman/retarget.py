@@ -242,7 +242,7 @@ def retarget(
     track: Any,
     *,
     fps: float | None = None,
-    robot: str | robot_mod.Robot = "g1_shadow",
+    robot: str | robot_mod.Robot = robot_mod.DEFAULT_ROBOT,
     smoothing: float = 1.0,
     target_smoothing: float = 2.0,
     wrist_fit_iterations: int = 10,

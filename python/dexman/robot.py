@@ -30,6 +30,7 @@ from dexman.errors import InvalidInputError, RobotModelError
 
 __all__ = [
     "BUILTIN_ROBOTS",
+    "DEFAULT_ROBOT",
     "HANDS",
     "HUMAN_KEYPOINT_INDEX",
     "KEYPOINTS",
@@ -59,7 +60,9 @@ middle, ring and little fingers (the palm keypoints)."""
 HUMAN_KEYPOINT_INDEX = (4, 8, 12, 16, 20, 5, 9, 13, 17)
 """Index of each of :data:`KEYPOINTS` in the 21-joint MediaPipe/MANO hand (wrist is 0)."""
 
-BUILTIN_ROBOTS = ("g1_shadow",)
+DEFAULT_ROBOT = "g1_shadow"
+"""The paper's robot, and the default of every stage that takes a robot."""
+BUILTIN_ROBOTS = (DEFAULT_ROBOT,)
 
 
 class Keypoints(NamedTuple):
@@ -223,6 +226,13 @@ class Robot:
     def neutral(self) -> np.ndarray:
         """``(dof,)``: zero, moved inside the limits where zero is outside them."""
         return np.clip(np.zeros(self.dof), self.limits[:, 0], self.limits[:, 1])
+
+    def pelvis(self) -> np.ndarray:
+        """``(3,)`` metres, robot world frame: the body named ``pelvis`` at :meth:`neutral`, else
+        the first body. Scene alignment puts the demonstrator's pelvis there."""
+        poses = self.fk(self.neutral())
+        names = self.body_names
+        return poses[names.index("pelvis") if "pelvis" in names else 0][:3, 3].copy()
 
     def fk(self, q: Any) -> np.ndarray:
         """World poses of every body: ``q (N, dof)`` → ``(N, B, 4, 4)`` in ``body_names`` order

@@ -19,6 +19,7 @@ import numpy as np
 from dexman import _artifacts, _core
 from dexman.errors import InvalidInputError
 from dexman.geom import _faces, _float, _floats, _nonneg_int, _positive_int
+from dexman.robot import DEFAULT_ROBOT
 
 __all__ = [
     "PlacementCandidate",
@@ -189,7 +190,7 @@ class Scene:
 
     table: Table = field(default_factory=Table)
     objects: list[SceneObject] = field(default_factory=list)
-    robot: str = "g1_shadow"
+    robot: str = DEFAULT_ROBOT
     robot_base: np.ndarray = field(default_factory=lambda: np.eye(4))
     """``(4, 4)`` pose of the robot description's world frame in the scene."""
 

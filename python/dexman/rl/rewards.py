@@ -33,17 +33,11 @@ class RewardConfig:
     lambda_c: float = 400.0
     depth_tip: float = 0.0
     depth_palm: float = 0.0
-    """Measure the keypoints this far (m) inside the hand, along their inward normals, in the
-    contact terms; 0 measures at the sites. The built-in robot's sites lie on the skin (1-2 mm
-    under it). There Eq. 1's directional factor ``1 + γ⟨n, d̂⟩`` nears 2 only with a gap
-    between keypoint and vertex: once the skin touches, ``d̂`` turns sideways (factor near 1),
-    or backwards where it presses in (near 0), so the term pays most for a hand hovering about
-    1 cm off its vertices. Policies trained so kept their palms 1-2 cm off the prior's
-    vertices, unloaded. With 0.0065 and 0.011 (that robot's fingertip centreline and MCP joint
-    depth) touching pays most and the palms pressed on them, with up to 55 N. But on our drifting
-    hand demos those policies learned no better (box lift: 11 of 20 rollouts either way) or
-    worse (cylinder: 5 against 9; two-hand box: no lift in 300 updates, in two seeds), so the
-    default keeps the sites."""
+    """Measure the fingertip (``depth_tip``) and palm (``depth_palm``) keypoints this far (m)
+    inside the hand, along their inward normals, in the contact terms; 0 measures at the
+    keypoint sites. Eq. 1's directional factor ``1 + γ⟨n, d̂⟩`` is largest with a gap between
+    keypoint and vertex, so measured at sites on the skin the term is largest for a hand just
+    off its vertices, and measured at depth for one touching them (``docs/rl.md``)."""
     w_c1: float = 1.0
     w_c2: float = 1.0
     w_obj_pos: float = 5.0
@@ -62,11 +56,10 @@ class RewardConfig:
     """An object is lifted when it is this far above its start height, metres."""
     lifted_with_reference: bool = True
     """The lift bonuses (``w_c2``, ``w_o2``) count only while the reference object is lifted
-    too. Read literally (False), the paper's indicator pays for holding the object up where
-    the reference sets it down: 2 cm above a target that rests on the table, the object term
-    pays ``4.1 (5 e^-1.6 + 1) ≈ 8.2`` per step against 0.6 for the object put down exactly, and
-    the contact term doubles. Policies trained that way failed at the set-down, holding the
-    object 2–3 cm up (see :func:`lift_indicator`)."""
+    too (:func:`lift_indicator`). Read literally (False), the paper's indicator pays for
+    holding the object up where the reference sets it down: 2 cm above a target that rests on
+    the table, the object term pays ``4.1 (5 e^-1.6 + 1) ≈ 8.2`` per step against 0.6 for the
+    object put down exactly, and the contact term doubles."""
 
     def __post_init__(self) -> None:
         if self.contact not in CONTACT_TERMS:

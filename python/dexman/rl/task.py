@@ -40,7 +40,7 @@ from dexman import _rotations as rotations
 from dexman import geom, sim
 from dexman import robot as robot_mod
 from dexman.errors import InvalidInputError
-from dexman.perception import sample_surface
+from dexman.perception.pose import sample_surface
 from dexman.retarget import Reference
 from dexman.rl import rewards as R
 
@@ -60,13 +60,11 @@ class TaskConfig:
     max_residual_joint: float = 0.8
     ik_iterations: int = 10
     terminate_distance: float = 0.04
-    """End an episode early when the object is this far from its target. Near the 3 cm success
-    bound: with 8 cm the one-hand lift learned to follow within 4–7 cm, with 4 cm within
-    2–3 cm, in the same 300 updates."""
+    """End an episode early when the object is this far (m) from its target; near the 3 cm
+    success bound, so that training does not pay for following loosely (``docs/rl.md``)."""
     terminate_rotation: float = 0.6
     """End an episode early when the object is turned this far (rad) from its target; the
-    rotational twin of ``terminate_distance``, near the 0.5 rad success bound. Without it the
-    one-hand lift kept the box within 3 cm but set it down turned by 0.55–0.8 rad."""
+    rotational twin of ``terminate_distance``, near the 0.5 rad success bound."""
     hold_steps: int = 10
     """Training episodes go on this many control steps past the reference's last frame, the
     targets held there: the object must stay where it was put, so letting go cleanly pays

@@ -31,18 +31,22 @@ from pathlib import Path
 
 import numpy as np
 
-from dexman.errors import DexmanError, InvalidInputError
+from dexman.errors import DemoError, InvalidInputError
 
-__all__ = ["VIDEO_EXTENSIONS", "Demo", "MocapDemo", "find_demos", "load_demo"]
+__all__ = [
+    "VIDEO_EXTENSIONS",
+    "Demo",
+    "DemoError",
+    "MocapDemo",
+    "demo_id",
+    "find_demos",
+    "load_demo",
+]
 
 VIDEO_EXTENSIONS = (".mp4", ".mov", ".avi", ".mkv", ".webm", ".m4v")
 IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg", ".bmp")
 MESH_EXTENSIONS = (".obj", ".ply", ".stl", ".glb", ".off")
 DEFAULT_FOV = math.radians(60.0)
-
-
-class DemoError(DexmanError):
-    """A demo could not be read: the file and, where it applies, the frame."""
 
 
 @dataclass
@@ -439,6 +443,14 @@ def find_demos(root: str | Path) -> list[Path]:
 
     visit(root)
     return out
+
+
+def demo_id(path: str | Path, root: str | Path) -> str:
+    """A stable name for a demo found under ``root``: its path below it with ``/`` as ``__``
+    (a file without its suffix)."""
+    path, root = Path(path), Path(root)
+    rel = path.relative_to(root) if path != root else Path(path.name)
+    return "__".join(rel.with_suffix("").parts) if path.is_file() else "__".join(rel.parts)
 
 
 def _is_mocap(p: Path) -> bool:

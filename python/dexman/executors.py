@@ -1,0 +1,144 @@
+"""Where a curation's demos run: a process each on this machine, or a Ray task each.
+
+Both take jobs (``{"path", "name", "work", "config"}``) and call ``finish(result)`` once per
+job with the :class:`~dexman.curate.DemoResult` of
+:func:`~dexman.curate.process_demo`, or one that records how the worker died; progress lines
+go to ``emit``. A job's fault never stops the others.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import multiprocessing.connection
+import pickle
+import signal
+import time
+from pathlib import Path
+
+from dexman._artifacts import atomic_write
+from dexman.errors import DexmanError
+
+__all__ = ["run_local", "run_ray"]
+
+
+def _worker(path, name, work, config, threads, conn) -> None:
+    from dexman.curate import process_demo
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C
+    res = process_demo(path, name, work, config, threads, say=conn.send)
+    atomic_write(Path(work) / "result.pkl", lambda p: p.write_bytes(pickle.dumps(res)))
+    conn.close()
+
+
+def _drain(conn, emit) -> bool:
+    """Emits every line waiting on ``conn``; False once its worker's end is closed.
+
+    A worker killed in the middle of a send leaves a partial message: that reads as the
+    end of the pipe, never as a hang."""
+    try:
+        while conn.poll():
+            emit(conn.recv())
+        return True
+    except (EOFError, OSError, pickle.UnpicklingError):
+        conn.close()
+        return False
+
+
+def _dead(job: dict, why: str):
+    from dexman.curate import DemoResult, stages_done
+
+    done = stages_done(Path(job["work"]))
+    return DemoResult(
+        job["name"],
+        job["path"],
+        stage=done[-1] if done else None,
+        error=why,
+        seconds=time.perf_counter() - job.get("launched", time.perf_counter()),
+    )
+
+
+def run_local(jobs, workers: int, threads: int, emit, finish) -> None:
+    """One process per demo (so a crash takes only its demo), ``workers`` at a time.
+
+    Each worker has a pipe of its own for its progress lines. A queue shared by all
+    workers would not do: a worker killed halfway through writing a line leaves a partial
+    message in the shared pipe, and the parent's next read waits for its rest forever
+    (the other workers keep the pipe open)."""
+    ctx = mp.get_context("spawn")
+    todo = list(jobs)
+    running: dict[str, list] = {}  # name -> [process, pipe end or None, job]
+    try:
+        while todo or running:
+            while todo and len(running) < workers:
+                job = todo.pop(0)
+                recv, send = ctx.Pipe(duplex=False)
+                p = ctx.Process(
+                    target=_worker,
+                    args=(job["path"], job["name"], job["work"], job["config"], threads, send),
+                    daemon=True,
+                )
+                p.start()
+                send.close()  # the worker holds the only write end: its death reads as EOF
+                job["launched"] = time.perf_counter()
+                running[job["name"]] = [p, recv, job]
+            waits = [r[1] for r in running.values() if r[1] is not None]
+            waits += [r[0].sentinel for r in running.values()]
+            mp.connection.wait(waits, timeout=0.5)
+            for name, entry in list(running.items()):
+                p, conn, job = entry
+                if conn is not None and not _drain(conn, emit):
+                    entry[1] = conn = None
+                if p.is_alive():
+                    continue
+                p.join()
+                if conn is not None:
+                    _drain(conn, emit)
+                    conn.close()
+                del running[name]
+                res_path = Path(job["work"]) / "result.pkl"
+                if p.exitcode == 0 and res_path.exists():
+                    res = pickle.loads(res_path.read_bytes())
+                    res_path.unlink()
+                else:
+                    code = p.exitcode
+                    why = (
+                        f"killed by {signal.Signals(-code).name}"
+                        if code is not None and code < 0
+                        else f"exit status {code}"
+                    )
+                    res = _dead(job, f"the worker died ({why})")
+                    emit(f"{name}: {res.error}")
+                finish(res)
+    finally:
+        for p, *_ in running.values():
+            p.terminate()
+        for p, *_ in running.values():
+            p.join(5)
+
+
+def run_ray(jobs, workers: int, threads: int, address: str | None, emit, finish) -> None:
+    """One Ray task per demo; a task that raises or whose worker dies fails only its demo.
+    The work dir must be on a filesystem every node sees."""
+    try:
+        import ray
+    except ImportError as exc:
+        raise DexmanError("--executor ray needs Ray: pip install 'dexman[ray]'") from exc
+    from dexman.curate import process_demo
+
+    if not ray.is_initialized():
+        kw = {"address": address} if address else {"num_cpus": workers * threads}
+        ray.init(log_to_driver=True, include_dashboard=False, **kw)
+    remote = ray.remote(num_cpus=threads, max_retries=0)(process_demo)
+    refs = {}
+    for j in jobs:
+        j["launched"] = time.perf_counter()
+        refs[remote.remote(j["path"], j["name"], j["work"], j["config"], threads)] = j
+    while refs:
+        ready, _ = ray.wait(list(refs), num_returns=1)
+        job = refs.pop(ready[0])
+        try:
+            res = ray.get(ready[0])
+        except Exception as exc:
+            res = _dead(job, f"the Ray task failed ({type(exc).__name__}: {exc})")
+            emit(f"{job['name']}: {res.error}")
+        finish(res)

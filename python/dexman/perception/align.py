@@ -1,0 +1,106 @@
+"""Scene alignment (App. A.4): the camera frame turned into the simulator's, gravity from the
+table plane, facing from the hips, the person's pelvis onto the robot's."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from dexman import geom
+from dexman.errors import DemoError
+
+__all__ = ["align_scene", "scene_axes", "table_points"]
+
+
+def _rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    a, b = a / np.linalg.norm(a), b / np.linalg.norm(b)
+    v, c = np.cross(a, b), float(a @ b)
+    if c < -1 + 1e-12:
+        axis = np.cross(a, [1.0, 0, 0])
+        if np.linalg.norm(axis) < 1e-6:
+            axis = np.cross(a, [0, 1.0, 0])
+        axis /= np.linalg.norm(axis)
+        return 2 * np.outer(axis, axis) - np.eye(3)
+    vx = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
+    return np.eye(3) + vx + vx @ vx / (1 + c)
+
+
+def align_scene(
+    table_points_cam, hips_cam, pelvis_cam, object_centre_cam, cfg, notes, robot_pelvis
+) -> tuple[np.ndarray, float]:
+    """``T_sim_cam (4, 4)`` and the table height (m, simulator frame), App. A.4.
+
+    Args:
+        table_points_cam: ``(P, 3)`` table points of the first frame, camera frame.
+        hips_cam: ``(2, 3)`` left/right hip, or None (the person is then taken to face away
+            from the camera).
+        pelvis_cam: ``(3,)`` or None (the object is then put at a default workspace point).
+        object_centre_cam: ``(3,)`` the object's first centre.
+        cfg: the :class:`~dexman.perception.PerceptionConfig`.
+        notes: list the assumptions made are appended to.
+        robot_pelvis: ``(3,)`` the robot's pelvis, simulator frame: the person's goes there.
+    """
+    if len(table_points_cam) < 50:
+        raise DemoError("scene: fewer than 50 table points in the first frame: cannot find gravity")
+    n, d, _inl = geom.fit_plane_ransac(table_points_cam, cfg.table_threshold, seed=cfg.seed)
+    R1 = _rotation_between(n, np.array([0.0, 0.0, 1.0]))
+    if hips_cam is not None:
+        right = R1 @ (hips_cam[1] - hips_cam[0])
+        heading = right[:2]
+        target = np.array([0.0, -1.0])
+    else:
+        notes.append("no hips: assumed the person faces away from the camera")
+        heading = (R1 @ np.array([0.0, 0.0, 1.0]))[:2]
+        target = np.array([1.0, 0.0])
+    if np.linalg.norm(heading) < 1e-6:
+        raise DemoError("scene: the hip vector is vertical; cannot find the facing direction")
+    a = math.atan2(target[1], target[0]) - math.atan2(heading[1], heading[0])
+    R2 = np.array([[math.cos(a), -math.sin(a), 0], [math.sin(a), math.cos(a), 0], [0, 0, 1.0]])
+    R = R2 @ R1
+    if pelvis_cam is not None:
+        t = np.asarray(robot_pelvis, float) - R @ pelvis_cam
+    else:
+        notes.append("no pelvis: the object placed at the robot's default workspace point")
+        t = np.array([0.33, -0.15, 0.0]) - R @ object_centre_cam
+        t[2] = 0.75 - (R @ (-d * n))[2]  # the table top at 0.75 m
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = R, t
+    obj = R @ object_centre_cam + t
+    if abs(obj[1]) > 0.35:
+        shift = obj[1] - math.copysign(0.3, obj[1])
+        T[1, 3] -= shift
+        notes.append(f"moved the scene {-shift:+.2f} m along y into the robot's workspace")
+    plane_point = -d * n
+    table_height = float((R @ plane_point + T[:3, 3])[2])
+    return T, table_height
+
+
+def table_points(depth0, mask0, hand_masks, K):
+    """``(P, 3)`` camera-frame points of the first frame's depth ``(H, W)`` (m) off the object
+    and the hands (their masks grown by 4 px)."""
+    import cv2
+
+    not_table = mask0 | (hand_masks[0] if hand_masks is not None else False)
+    grown = cv2.dilate(not_table.astype(np.uint8), np.ones((9, 9), np.uint8)) > 0
+    return geom.unproject_depth(depth0, K, ~grown)
+
+
+def scene_axes(depth0, mask0, hand_masks, demo, cfg):
+    """Up (the table normal, ``(3,)``) and the person's forward (``(3,)``), camera frame, from
+    the first frame's depth ``(H, W)``, object mask and hand masks; ``None`` if unknown."""
+    pts = table_points(depth0, mask0, hand_masks, demo.K)
+    if len(pts) < 50:
+        return None, None
+    up, _, _ = geom.fit_plane_ransac(pts, cfg.table_threshold, seed=cfg.seed)
+    body = demo.body()
+    if body is not None:
+        hips = np.nanmedian(body[0], axis=0)
+        forward = np.cross(up, hips[1] - hips[0])
+    else:
+        forward = np.array([0.0, 0.0, 1.0]) - up * up[2]
+    norm = np.linalg.norm(forward)
+    return up, (forward / norm if norm > 1e-9 else None)
+
+
+# ------------------------------------------------------------------------------ perceive

@@ -1,0 +1,61 @@
+"""Object masks: the first from a pixel box by GrabCut, the rest propagated by tracked points."""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["box_mask", "propagate_mask"]
+
+
+def box_mask(rgb: np.ndarray, box: tuple[int, int, int, int]) -> np.ndarray:
+    """The object's mask ``(H, W)`` inside a pixel box ``(x0, y0, x1, y1)``, by GrabCut."""
+    import cv2
+
+    x0, y0, x1, y1 = box
+    gc = np.zeros(rgb.shape[:2], np.uint8)
+    bgd, fgd = np.zeros((1, 65)), np.zeros((1, 65))
+    bgr = np.ascontiguousarray(rgb[..., ::-1])
+    cv2.grabCut(bgr, gc, (x0, y0, x1 - x0, y1 - y0), bgd, fgd, 5, cv2.GC_INIT_WITH_RECT)
+    return (gc == cv2.GC_FGD) | (gc == cv2.GC_PR_FGD)
+
+
+def propagate_mask(
+    frames_gray: np.ndarray, first: np.ndarray, frames_rgb: np.ndarray
+) -> np.ndarray:
+    """Object masks ``(T, H, W)`` from the first frame's: each mask is the previous one moved
+    by the similarity transform of LK-tracked points inside it, then refined by GrabCut."""
+    import cv2
+
+    T = len(frames_gray)
+    masks = np.zeros((T, *first.shape), bool)
+    masks[0] = first
+    kernel = np.ones((5, 5), np.uint8)
+    for i in range(1, T):
+        prev = masks[i - 1]
+        pts = cv2.goodFeaturesToTrack(frames_gray[i - 1], 200, 0.01, 3, mask=prev.astype(np.uint8))
+        warped = prev
+        if pts is not None and len(pts) >= 6:
+            nxt, st, _ = cv2.calcOpticalFlowPyrLK(frames_gray[i - 1], frames_gray[i], pts, None)
+            good = st[:, 0] == 1
+            if good.sum() >= 6:
+                M, _ = cv2.estimateAffinePartial2D(pts[good], nxt[good], method=cv2.RANSAC)
+                if M is not None:
+                    h, w = prev.shape
+                    warped = cv2.warpAffine(prev.astype(np.uint8), M, (w, h)) > 0
+        gc = np.full(prev.shape, cv2.GC_BGD, np.uint8)
+        grown = cv2.dilate(warped.astype(np.uint8), kernel, iterations=3) > 0
+        core = cv2.erode(warped.astype(np.uint8), kernel, iterations=1) > 0
+        gc[grown] = cv2.GC_PR_BGD
+        gc[warped] = cv2.GC_PR_FGD
+        gc[core] = cv2.GC_FGD
+        if core.sum() > 10 and (~grown).sum() > 10:
+            bgd, fgd = np.zeros((1, 65)), np.zeros((1, 65))
+            bgr = np.ascontiguousarray(frames_rgb[i][..., ::-1])
+            cv2.grabCut(bgr, gc, None, bgd, fgd, 2, cv2.GC_INIT_WITH_MASK)
+            masks[i] = (gc == cv2.GC_FGD) | (gc == cv2.GC_PR_FGD)
+        else:
+            masks[i] = warped
+    return masks
+
+
+# ------------------------------------------------------------------------------ object pose
