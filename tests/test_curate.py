@@ -296,6 +296,22 @@ def test_a_run_stopped_between_two_episodes_of_a_demo_completes_it(tmp_path, dem
     assert len(ds) == round(report["rows"][0]["success_rate"] * CONFIG["rollouts"]) >= 2
 
 
+def test_a_cached_stage_that_does_not_load_is_recomputed_with_what_follows(tmp_path, demo_src):
+    videos = videos_with(tmp_path, demo_src)
+    cfg, work = curate.CurateConfig.from_dict(CONFIG), tmp_path / "work"
+    curate.curate(videos, tmp_path / "ds", cfg, work=work, log=lambda m: None)
+    wd = work / cfg.hash() / "rest"
+    log = (wd / "run" / "log.jsonl").read_text()
+    (wd / "reference" / "reference.npz").write_bytes(b"not an npz")
+    lines: list[str] = []
+    res = curate.process_demo(videos / "rest", "rest", wd, cfg.to_dict(), say=lines.append)
+    assert res.error is None and res.stage == "evaluate"
+    assert [m.split()[2] for m in lines] == ["cached", "cached", "done", "done", "done"]
+    # The run was trained again from scratch on the new reference, not resumed.
+    assert (wd / "run" / "log.jsonl").read_text().count("\n") == log.count("\n")
+    assert len(res.evaluation.episodes) == res.evaluation.metrics["episodes"]
+
+
 def test_a_worker_killed_mid_message_reads_as_the_end_of_its_pipe():
     import multiprocessing as mp
 

@@ -35,8 +35,7 @@ __all__ = ["PRESETS", "CurateConfig", "DemoResult", "curate", "process_demo"]
 CurateConfig = PipelineConfig
 """The settings of a curation run: those of every stage (:class:`PipelineConfig`)."""
 FAULT_ENV = "DEXMAN_FAULT"
-"""Test hook: ``<demo id>:<stage>:<raise|exit|kill>`` makes that stage of that demo fail in
-the given way, to exercise fault isolation end to end."""
+"""Test hook: ``<demo id>:<stage>:<raise|exit|kill>`` fails that stage of that demo so."""
 
 
 @dataclass
@@ -73,10 +72,9 @@ def stages_done(work: Path) -> list[str]:
 
 def _cached(stage, work: Path):
     """The stage's cached artifact, or None when it is not done or does not load."""
-    if not (work / f"{stage.name}.done.json").exists():
-        return None
     try:
-        return stage.artifact.load(work / stage.folder)
+        if (work / f"{stage.name}.done.json").exists():
+            return stage.artifact.load(work / stage.folder)
     except DexmanError:
         return None
 
@@ -100,7 +98,7 @@ def process_demo(
     cfg, wd = CurateConfig.from_dict(config), Path(work)
     wd.mkdir(parents=True, exist_ok=True)
     out = DemoResult(name, str(path))
-    stage_name, artifacts = "load", {}
+    stage_name, artifacts, stale = "load", {}, False
     try:
         demo = load_demo(path)
         for k, stage in enumerate(STAGES):
@@ -109,8 +107,11 @@ def process_demo(
             cached = art is not None
             if not cached:
                 _fault(name, stage.name)
+                if stale:  # an input was recomputed: nothing of this stage's folder holds
+                    shutil.rmtree(wd / stage.folder, ignore_errors=True)
                 for later in STAGES[k:]:  # what follows a recomputed stage is stale
                     (wd / f"{later.name}.done.json").unlink(missing_ok=True)
+                stale = True
                 ctx = Context(demo, cfg, wd / stage.folder, say)
                 stage.run(ctx, *(artifacts[i] for i in stage.inputs)).save(ctx.directory)
                 art = stage.artifact.load(ctx.directory)
