@@ -86,8 +86,13 @@ def test_object_following_imitation_and_errors_by_hand():
     assert float(got) == pytest.approx(5 * math.exp(-0.8) + math.exp(-0.3), rel=1e-6)
     got = R.imitation(torch.tensor([[0.1, 0.1]]), torch.tensor([[0.05, 0.05]]),
                       torch.tensor([[0.0, 0.1]]), cfg)  # fmt: skip
-    want = 0.5 * math.exp(-0.2) + 0.5 * math.exp(-1.0) + 0.5 * (1 + math.exp(-2.0)) / 2
-    assert float(got) == pytest.approx(want, rel=1e-6)
+    wrists = 0.5 * math.exp(-0.2) + 0.5 * math.exp(-1.0)
+    assert float(got) == pytest.approx(wrists + 0.5 * (1 + math.exp(-2.0)), rel=1e-6)  # Eq. 3
+    got = R.imitation(torch.tensor([[0.1, 0.1]]), torch.tensor([[0.05, 0.05]]),
+                      torch.tensor([[0.0, 0.1]]), R.RewardConfig(finger_term="mean"))  # fmt: skip
+    assert float(got) == pytest.approx(wrists + 0.5 * (1 + math.exp(-2.0)) / 2, rel=1e-6)
+    with pytest.raises(InvalidInputError, match="finger_term"):
+        R.RewardConfig(finger_term="max")
     a = 0.3
     Rz = torch.tensor([[math.cos(a), -math.sin(a), 0], [math.sin(a), math.cos(a), 0], [0, 0, 1]])
     assert float(R.rotation_error(Rz, torch.eye(3))) == pytest.approx(a, abs=1e-4)
@@ -151,6 +156,37 @@ def test_the_hold_keeps_the_last_targets(data):
     assert any(np.allclose(obs[i : i + 3], last, atol=1e-6) for i in range(len(obs) - 2))
     with pytest.raises(InvalidInputError):
         TaskConfig(hold_steps=-1)
+
+
+def test_resets_to_reference_states_start_where_the_reference_is(data):
+    cfg = TaskConfig(reference_init=1.0, object_pos_noise=0.0, object_yaw_noise=0.0)
+    task = TrackingTask(data, num_envs=8, seed=3, config=cfg)
+    task.reset()
+    assert (task.t == 0).all()  # reset() always starts at frame 0
+    ref, T = data.reference, len(data.reference)
+    # End every episode at once: each restarts at a random frame of the reference.
+    task.t[:] = task.max_episode_length - 1
+    _, _, done, info = task.step(torch.zeros(8, task.num_actions))
+    assert done.all() and info["episode_from_start"].all()
+    t0 = task.t.copy()
+    assert (t0 == task.t_start).all() and (t0 >= 0).all() and (t0 <= T - 2).all()
+    assert len(set(t0.tolist())) > 1
+    s = task.state
+    np.testing.assert_allclose(s.q, ref.q[t0], atol=1e-9)
+    np.testing.assert_allclose(s.object_poses, data.targets[t0], atol=1e-9)
+    assert (np.abs(s.qd) < 1e-9).all() and (task.res_jnt == 0).all()
+    # Those episodes report their own length and that they did not start at frame 0.
+    steps = 0
+    while True:
+        _, _, done, info = task.step(torch.zeros(8, task.num_actions))
+        steps += 1
+        if "episode_from_start" in info:
+            k = int(np.flatnonzero(done.numpy())[0])
+            assert bool(info["episode_from_start"][0]) == (t0[k] == 0)
+            assert int(info["episode_length"][0]) == steps
+            break
+    with pytest.raises(InvalidInputError, match="reference_init"):
+        TaskConfig(reference_init=1.5)
 
 
 def test_the_observation_does_not_depend_on_the_hold(data):
@@ -258,6 +294,13 @@ def test_a_run_checkpoints_resumes_and_evaluates(data, tmp_path):
     res = evaluate(run, rollouts=3)
     assert set(res) >= {"success_rate", "E_r", "E_t", "baseline_success_rate"}
     assert res["updates"] == 3 and 0 <= res["success_rate"] <= 1
+    # The policy's mean by default, the sampled actions beside it; and the other way round.
+    assert res["mode"] == "deterministic" and 0 <= res["stochastic_success_rate"] <= 1
+    again = evaluate(run, rollouts=3)
+    assert again == res  # deterministic for a seed
+    sto = evaluate(run, rollouts=3, stochastic=True)
+    assert sto["mode"] == "stochastic" and sto["success_rate"] == res["stochastic_success_rate"]
+    assert sto["deterministic_success_rate"] == res["success_rate"]
     with pytest.raises(InvalidInputError):
         train(None, tmp_path / "empty", None)
     # A run trained on an older observation layout is refused, not run on the wrong inputs.

@@ -102,9 +102,10 @@ def test_a_trained_run_is_saved_in_its_run_folder_only(tmp_path):
 
 def test_the_config_hash_is_stable_and_follows_every_setting():
     cfg = stages.PipelineConfig()
-    # The hash names existing stage caches and tags written episodes: it must not drift.
-    assert cfg.hash() == "75488d7a1144"
-    assert stages.config.PRESETS["demo"].hash() == "a866034d0f60"
+    # The hash names existing stage caches and tags written episodes: it changes only when a
+    # setting is added or changed (update it then), never by itself.
+    assert cfg.hash() == "696a995c1b83"
+    assert stages.config.PRESETS["demo"].hash() == "615e732d844b"
     again = stages.PipelineConfig.from_dict(cfg.to_dict())
     assert again == cfg and again.hash() == cfg.hash()
     for change in ({"seed": 1}, {"rollouts": 3}, {"place": False}, {"robot": "x.xml"},

@@ -124,7 +124,7 @@ def _train(args) -> int:
 def _evaluate(args) -> int:
     from dexman.rl import runs as rl_train
 
-    res = rl_train.evaluate(args.run_dir, args.rollouts, seed=args.seed)
+    res = rl_train.evaluate(args.run_dir, args.rollouts, seed=args.seed, stochastic=args.stochastic)
     if args.json:
         print(json.dumps(res, indent=2))
     else:
@@ -252,6 +252,9 @@ def main(argv: list[str] | None = None) -> int:
     e.add_argument("--rollouts", type=int, default=10)
     e.add_argument("--seed", type=int, default=0)
     e.add_argument("--json", action="store_true")
+    e.add_argument(
+        "--stochastic", action="store_true", help="sample actions (default: the policy's mean)"
+    )
     e.set_defaults(run=_evaluate)
     args = ap.parse_args(argv)
     try:

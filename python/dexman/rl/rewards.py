@@ -52,6 +52,10 @@ class RewardConfig:
     lambda_imit_pos: float = 2.0
     lambda_imit_rot: float = 20.0
     lambda_imit_jnt: float = 20.0
+    finger_term: str = "sum"
+    """Eq. 3's finger term over the finger joints: ``"sum"`` as the paper writes it
+    (``w^jnt Σ_jnt exp(-λ Δ_jnt)``, up to ``w^jnt`` per joint), or ``"mean"`` (up to
+    ``w^jnt`` in all)."""
     lift_height: float = 0.01
     """An object is lifted when it is this far above its start height, metres."""
     lifted_with_reference: bool = True
@@ -62,6 +66,8 @@ class RewardConfig:
     object put down exactly, and the contact term doubles."""
 
     def __post_init__(self) -> None:
+        if self.finger_term not in ("sum", "mean"):
+            raise InvalidInputError(f"finger_term: sum or mean, got {self.finger_term!r}")
         if self.contact not in CONTACT_TERMS:
             raise InvalidInputError(f"contact: one of {CONTACT_TERMS}, got {self.contact!r}")
         if not isinstance(self.lifted_with_reference, bool):
@@ -163,8 +169,8 @@ def imitation(
 ) -> torch.Tensor:
     """Eq. 3 (with the rotation error in the rotation term, the paper's typo fixed): ``(N,)``.
 
-    The joint term averages over joints where the paper writes a sum: with 44 finger joints a
-    sum would outweigh the object and contact terms many times over.
+    The wrist terms average over the hands; the finger term sums over the finger joints, or
+    averages with ``cfg.finger_term == "mean"``.
 
     Args:
         wrist_pos_err, wrist_rot_err: ``(N, H)`` metres and radians, averaged over hands.
@@ -173,8 +179,12 @@ def imitation(
     return (
         cfg.w_imit_pos * torch.exp(-cfg.lambda_imit_pos * wrist_pos_err).mean(-1)
         + cfg.w_imit_rot * torch.exp(-cfg.lambda_imit_rot * wrist_rot_err).mean(-1)
-        + cfg.w_imit_jnt * torch.exp(-cfg.lambda_imit_jnt * joint_err).mean(-1)
+        + cfg.w_imit_jnt * _reduce(torch.exp(-cfg.lambda_imit_jnt * joint_err), cfg.finger_term)
     )
+
+
+def _reduce(x: torch.Tensor, how: str) -> torch.Tensor:
+    return x.sum(-1) if how == "sum" else x.mean(-1)
 
 
 def rotation_error(Ra: torch.Tensor, Rb: torch.Tensor) -> torch.Tensor:

@@ -2,8 +2,9 @@
 
 A run directory holds ``config.json``, the task (``reference/``, ``scene/``, ``task.npz``),
 ``checkpoint.pt`` (written atomically every ``checkpoint_every`` updates), ``log.jsonl`` (one
-line per update: rewards per term, losses, success rate, env-steps/s, time shares) and
-``curve.png``. Training resumes from the checkpoint when there is one.
+line per update: rewards per term, losses, success rate, env-steps/s, time shares), the same
+scalars as TensorBoard event files in ``tensorboard/`` (``tensorboard --logdir RUN``) and
+``curve.png``, one panel per quantity. Training resumes from the checkpoint when there is one.
 """
 
 from __future__ import annotations
@@ -118,36 +119,50 @@ def _atomic_torch_save(obj, path: Path) -> None:
 
 
 def _curve(log_path: Path, png: Path) -> None:
-    """A learning curve (mean step reward and success rate per update) drawn with OpenCV."""
-    import cv2
+    """The learning curves of a run's log: one panel per quantity against env-steps — the
+    mean step reward and each of its terms, the training success rate (episodes that started
+    at frame 0) and the throughput."""
+    import matplotlib
+
+    matplotlib.use("Agg")  # files only: no display is needed or used
+    import matplotlib.pyplot as plt
 
     rows = [json.loads(line) for line in log_path.read_text().splitlines() if line.strip()]
     if len(rows) < 2:
         return
-    W, H, pad = 640, 360, 40
-    img = np.full((H, W, 3), 255, np.uint8)
-    x = np.array([r["update"] for r in rows], float)
-    for key, colour in (("reward/total", (200, 80, 0)), ("success_rate", (0, 150, 0))):
-        y = np.array([r.get(key, np.nan) for r in rows], float)
-        if not np.isfinite(y).any():
-            continue
-        lo, hi = np.nanmin(y), np.nanmax(y)
-        hi = hi if hi > lo else lo + 1
-        px = pad + (x - x[0]) / max(x[-1] - x[0], 1) * (W - 2 * pad)
-        py = H - pad - (np.nan_to_num(y, nan=lo) - lo) / (hi - lo) * (H - 2 * pad)
-        pts = np.stack([px, py], 1).astype(np.int32)
-        cv2.polylines(img, [pts], False, colour, 2)
-        cv2.putText(
-            img,
-            f"{key} [{lo:.2f}, {hi:.2f}]",
-            (pad, 20 if "reward" in key else 38),
-            cv2.FONT_HERSHEY_SIMPLEX,
-            0.5,
-            colour,
-            1,
-        )
-    cv2.putText(img, "update", (W // 2 - 30, H - 10), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 1)
-    cv2.imwrite(str(png), img)
+    x = np.array([r["env_steps"] for r in rows], float) / 1e6
+    terms = sorted({k for r in rows for k in r if k.startswith("reward/") and k != "reward/total"})
+    panels = [("reward/total", "reward per step (total)", 1.0)]
+    panels += [(k, f"reward per step ({k.split('/', 1)[1]})", 1.0) for k in terms]
+    panels += [("success_rate", "training success (%)", 100.0),
+               ("env_steps_per_s", "throughput (env-steps/s)", 1.0)]  # fmt: skip
+    cols, n_rows = 3, -(-len(panels) // 3)
+    fig, axes = plt.subplots(n_rows, cols, figsize=(12, 3 * n_rows), squeeze=False,
+                             constrained_layout=True)  # fmt: skip
+    for ax, (key, label, scale) in zip(axes.flat, panels, strict=False):
+        y = np.array([np.nan if r.get(key) is None else r[key] for r in rows], float) * scale
+        ax.plot(x, y, lw=1.5)
+        ax.set_title(label, fontsize=10)
+        ax.set_xlabel("env-steps (millions)")
+        ax.grid(alpha=0.3)
+        if key == "success_rate":
+            ax.set_ylim(-2, 102)
+    for ax in list(axes.flat)[len(panels) :]:
+        ax.set_visible(False)
+    fig.suptitle(f"{log_path.parent.name}: {len(rows)} updates", fontsize=11)
+    tmp = png.with_suffix(".tmp.png")
+    fig.savefig(tmp, dpi=80)
+    plt.close(fig)
+    os.replace(tmp, png)
+
+
+def _tensorboard(run: Path):
+    """A TensorBoard writer of ``run/tensorboard`` (None when TensorBoard is not installed)."""
+    try:
+        from torch.utils.tensorboard import SummaryWriter
+    except ImportError:
+        return None
+    return SummaryWriter(log_dir=str(run / "tensorboard"))
 
 
 def train(
@@ -183,6 +198,7 @@ def train(
         ppo.load_state_dict(torch.load(ckpt, weights_only=False))
         log(f"resumed at update {ppo.updates}")
     last: dict = {}
+    board = _tensorboard(run)
     with open(run / "log.jsonl", "a") as fh:
         while ppo.updates < config.updates:
             t0 = time.perf_counter()
@@ -192,7 +208,9 @@ def train(
             t1 = time.perf_counter()
             stats = ppo.update(batch)
             t2 = time.perf_counter()
-            succ = [i["episode_success"] for i in infos if "episode_success" in i]
+            # Success counts the episodes that started at frame 0, as evaluation does.
+            succ = [i["episode_success"][i["episode_from_start"]] for i in infos
+                    if "episode_success" in i]  # fmt: skip
             steps = config.ppo.horizon * config.num_envs
             line = {
                 "update": ppo.updates,
@@ -211,6 +229,10 @@ def train(
             line |= stats
             fh.write(json.dumps(line) + "\n")
             fh.flush()
+            if board is not None:
+                for key, value in line.items():
+                    if key not in ("update", "env_steps") and isinstance(value, int | float):
+                        board.add_scalar(key, value, line["env_steps"])
             last = line
             if ppo.updates % config.checkpoint_every == 0 or ppo.updates == config.updates:
                 _atomic_torch_save(ppo.state_dict(), ckpt)
@@ -220,6 +242,8 @@ def train(
                 f"update {ppo.updates}/{config.updates}: reward {line['reward/total']:.3f}, "
                 f"success {sr}, {line['env_steps_per_s']:.0f} steps/s"
             )
+    if board is not None:
+        board.close()
     return last
 
 
@@ -309,17 +333,20 @@ def evaluate(
     seed: int = 0,
     pos_noise: float = 0.005,
     yaw_noise: float = 0.05,
+    stochastic: bool = False,
     record: bool = False,
 ):
-    """``rollouts`` independent rollouts from frame 0 of the trained policy (stochastic actions;
-    each with its own perturbation of the object's start: ``pos_noise`` m, ``yaw_noise`` rad)
-    and of the retargeted motion replayed with no policy. Success as §4.2; ``E_r`` (rad) and
-    ``E_t`` (m) are mean errors over the successful rollouts.
+    """``rollouts`` independent rollouts from frame 0 of the trained policy, each with its own
+    perturbation of the object's start (``pos_noise`` m, ``yaw_noise`` rad), and of the
+    retargeted motion replayed with no policy. The policy acts with its mean action, or with
+    ``stochastic`` by sampling from its action distribution; the metrics of the other mode are
+    reported too, prefixed ``stochastic_`` or ``deterministic_``. Success as §4.2; ``E_r``
+    (rad) and ``E_t`` (m) are mean errors over the successful rollouts.
 
-    With ``record``, returns ``(metrics, episodes)``: one episode per policy rollout, per-frame
-    arrays ``(L, ...)`` with ``L`` the steps until it ended (``T - 1`` for a full one), frame
-    ``t`` holding the state *before* step ``t`` and the action applied at it —
-    ``observation.state`` / ``observation.velocity`` (L, dof) rad, rad/s;
+    With ``record``, returns ``(metrics, episodes)``: one episode per policy rollout of the
+    chosen mode, per-frame arrays ``(L, ...)`` with ``L`` the steps until it ended (``T - 1``
+    for a full one), frame ``t`` holding the state *before* step ``t`` and the action applied
+    at it — ``observation.state`` / ``observation.velocity`` (L, dof) rad, rad/s;
     ``observation.object_pose`` (L, O, 4, 4), ``observation.wrist_pose`` (L, H, 4, 4) and
     ``observation.keypoints`` (L, H, 9, 3) in the simulator frame (m); ``action`` (L, dof) PD
     joint targets; ``next.reward`` and each ``reward.<term>`` (L,) earned by the step;
@@ -329,11 +356,17 @@ def evaluate(
     run = Path(run_dir)
     data, tc, task, ppo = _policy_task(run, rollouts, seed, pos_noise, yaw_noise)
     torch.manual_seed(seed)
-    out = _episodes(task, ppo.model, deterministic=False, record=record)
+    out = _episodes(task, ppo.model, deterministic=not stochastic, record=record)
     policy, episodes = out if record else (out, None)
+    other = "deterministic" if stochastic else "stochastic"
+    alt_task = TrackingTask(data, rollouts, seed + 1000, tc)
+    torch.manual_seed(seed)
+    alt = _episodes(alt_task, ppo.model, deterministic=stochastic)
     base = _episodes(TrackingTask(data, rollouts, seed + 1000, tc), None, deterministic=True)
     metrics = (
         policy
+        | {"mode": "stochastic" if stochastic else "deterministic"}
+        | {f"{other}_{k}": v for k, v in alt.items() if k != "rollouts"}
         | {f"baseline_{k}": v for k, v in base.items() if k != "rollouts"}
         | {"updates": ppo.updates}
     )

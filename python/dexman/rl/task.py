@@ -6,10 +6,12 @@ The VecEnv contract (shapes for ``N`` environments; torch float32 on the CPU):
 * ``reset() -> obs (N, num_obs)``: every environment back to frame 0.
 * ``step(actions (N, num_actions)) -> (obs (N, num_obs), rewards (N,), dones (N,) bool,
   info)``: actions are clipped to [-1, 1]; environments that finish (the last frame, or the
-  object more than ``terminate_distance`` from its target, 4 cm by default) are reset and
-  their ``obs`` is the new episode's first. ``info`` holds ``reward/<term>`` (N,), and for
-  the finished environments ``episode_success`` (bool), ``episode_pos_error`` and
-  ``episode_rot_error`` (means over the episode) and ``episode_length``.
+  object more than ``terminate_distance`` from its target, 4 cm by default) are reset (to
+  frame 0, or with ``TaskConfig.reference_init`` to a random reference frame) and their
+  ``obs`` is the new episode's first. ``info`` holds ``reward/<term>`` (N,), and for the
+  finished environments ``episode_success`` (bool), ``episode_pos_error`` and
+  ``episode_rot_error`` (means over the episode), ``episode_length`` (steps) and
+  ``episode_from_start`` (bool: the episode started at frame 0).
 
 Observations (Tab. 6, plus the accumulated residuals, scaled by their bounds): joint
 positions and velocities, the reference's finger joints at the next frame, the current and
@@ -72,8 +74,7 @@ class TaskConfig:
     :func:`dexman.rl.runs.evaluate` scores the reference's frames only."""
     object_pos_noise: float = 0.005
     """Horizontal start perturbation of the object (std, m) at each reset; the same as
-    :func:`dexman.rl.runs.evaluate` applies. A box-lift policy trained without it succeeded in
-    8 of 10 unperturbed rollouts but 3 of 10 perturbed ones."""
+    :func:`dexman.rl.runs.evaluate` applies (``docs/rl.md``)."""
     object_yaw_noise: float = 0.05
     prior_spacing: float = 0.005
     """Longest mesh edge (m) when extracting the contact prior. ``P(t)`` pairs a keypoint with
@@ -81,9 +82,18 @@ class TaskConfig:
     dense mesh such as a reconstruction; a coarse mesh is subdivided to this spacing first.
     On the 8 corners of a 6 cm box, fingertips on a face's middle are 4.2 cm from every
     vertex (beyond τ = 3 cm, so no pair) and the palm keypoints are pulled to corners."""
+    reference_init: float = 0.0
+    """Share of the resets after an episode's end that start at a random reference frame
+    ``t0`` in ``[0, T - 2]`` instead of frame 0: the robot at the retargeted ``q(t0)`` (at
+    rest), the object at its target pose at ``t0`` (perturbed as at frame 0), the residuals
+    zero. The first reset and :meth:`TrackingTask.reset` always start at frame 0."""
     rewards: R.RewardConfig = field(default_factory=R.RewardConfig)
 
     def __post_init__(self) -> None:
+        if not (isinstance(self.reference_init, int | float) and 0 <= self.reference_init <= 1):
+            raise InvalidInputError(
+                f"reference_init: a share in [0, 1], got {self.reference_init!r}"
+            )
         if not (isinstance(self.hold_steps, int) and self.hold_steps >= 0):
             raise InvalidInputError(f"hold_steps: an integer >= 0, got {self.hold_steps!r}")
         for k in (
@@ -166,6 +176,8 @@ class TrackingTask:
         self.O = len(data.scene.objects)
         self._priors()
         self.t = np.zeros(self.num_envs, np.int64)
+        self.t_start = np.zeros(self.num_envs, np.int64)
+        self._init_rng = np.random.default_rng([seed, 7])
         self.res_pos = np.zeros((self.num_envs, self.H, 3))
         self.res_rot = np.zeros((self.num_envs, self.H, 3))
         self.res_jnt = np.zeros((self.num_envs, len(self.finger_all)))
@@ -205,20 +217,32 @@ class TrackingTask:
     # ------------------------------------------------------------------ the contract
 
     def reset(self) -> torch.Tensor:
-        self._reset(np.arange(self.num_envs))
+        self._reset(np.arange(self.num_envs), from_start=True)
         return self._obs()
 
-    def _reset(self, ids: np.ndarray) -> None:
+    def _reset(self, ids: np.ndarray, from_start: bool = False) -> None:
         if len(ids) == 0:
             return
-        ref = self.data.reference
-        self.state = self.env.reset(ids, q=np.broadcast_to(ref.q[0], (len(ids), ref.q.shape[1])))
-        self.t[ids] = 0
+        ref, share = self.data.reference, self.cfg.reference_init
+        t0 = np.zeros(len(ids), np.int64)
+        if share > 0 and not from_start:
+            mid = self._init_rng.random(len(ids)) < share
+            t0[mid] = self._init_rng.integers(0, len(ref) - 1, size=int(mid.sum()))
+        first = t0 == 0
+        if first.any():
+            a = ids[first]
+            self.state = self.env.reset(a, q=np.broadcast_to(ref.q[0], (len(a), ref.q.shape[1])))
+            # The lift indicator compares with where the object came to rest at the start.
+            self.start_z[a] = torch.tensor(self.state.object_poses[a, :, 2, 3], dtype=torch.float32)
+        if not first.all():
+            b, tb = ids[~first], t0[~first]
+            self.state = self.env.reset(b, q=ref.q[tb], object_poses=self.data.targets[tb])
+            self.start_z[b] = self.ref_start_z
+        self.t[ids] = self.t_start[ids] = t0
         self.res_pos[ids] = self.res_rot[ids] = 0.0
         self.res_jnt[ids] = 0.0
         self.ok[ids] = True
         self.err_pos[ids] = self.err_rot[ids] = 0.0
-        self.start_z[ids] = torch.tensor(self.state.object_poses[ids, :, 2, 3], dtype=torch.float32)
 
     def joint_targets(self, actions: np.ndarray) -> np.ndarray:
         """PD targets ``(N, dof)`` for ``actions (N, num_actions)`` (accumulating them)."""
@@ -273,12 +297,14 @@ class TrackingTask:
         info = {f"reward/{k}": torch.tensor(v, dtype=torch.float32) for k, v in terms.items()}
         ids = np.flatnonzero(done)
         if len(ids):
+            steps = self.t[ids] - self.t_start[ids]
             info["episode_success"] = torch.tensor(
                 self.ok[ids] & (self.t[ids] >= self.max_episode_length)
             )
-            info["episode_pos_error"] = torch.tensor(self.err_pos[ids] / self.t[ids])
-            info["episode_rot_error"] = torch.tensor(self.err_rot[ids] / self.t[ids])
-            info["episode_length"] = torch.tensor(self.t[ids])
+            info["episode_pos_error"] = torch.tensor(self.err_pos[ids] / steps)
+            info["episode_rot_error"] = torch.tensor(self.err_rot[ids] / steps)
+            info["episode_length"] = torch.tensor(steps)
+            info["episode_from_start"] = torch.tensor(self.t_start[ids] == 0)
             self._reset(ids)
         return self._obs(), torch.tensor(rew, dtype=torch.float32), torch.tensor(done), info
 
