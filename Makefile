@@ -2,7 +2,9 @@
 PYTHON ?= python3
 VENV ?= .venv
 PY := $(VENV)/bin/python
-STAMP := $(VENV)/.installed
+# The demo needs the runtime dependencies only; the tests need the dev extras too.
+STAMP := $(VENV)/.installed-dev
+STAMP_RUNTIME := $(VENV)/.installed-runtime
 SOURCES := $(shell find crates python -name '*.rs' -o -name '*.py' -o -name '*.pyi' -o -name 'Cargo.toml') Cargo.toml pyproject.toml
 
 .PHONY: install test test-rust test-python bench lint format demo clean
@@ -14,7 +16,11 @@ $(PY):
 # Editable install: maturin builds dexman._core (release) into python/dexman.
 $(STAMP): $(PY) $(SOURCES)
 	$(PY) -m pip install --quiet -e '.[dev]'
-	@touch $(STAMP)
+	@touch $(STAMP) $(STAMP_RUNTIME)
+
+$(STAMP_RUNTIME): $(PY) $(SOURCES)
+	$(PY) -m pip install --quiet -e .
+	@touch $(STAMP_RUNTIME)
 
 install: $(STAMP)
 
@@ -42,10 +48,11 @@ format: $(STAMP)
 
 # The whole pipeline on the bundled sample demos; `make demo DEMO_OUT=dir` picks the folder.
 DEMO_OUT ?= demo_dataset
-demo: $(STAMP)
+demo: $(STAMP_RUNTIME)
 	$(VENV)/bin/dexman curate --videos datasets/samples --out $(DEMO_OUT) --preset demo
 	@echo ""
 	@echo "The skill dataset is in $(DEMO_OUT)/ (LeRobot v3.0; report.json has the per-demo summary)."
+	@echo "Render an episode beside its demo: $(VENV)/bin/dexman render $(DEMO_OUT) --episode 0 --out skill.mp4"
 	@echo "Load it in Python ($(VENV)/bin/python):"
 	@echo "    from dexman import datasets"
 	@echo "    ds = datasets.load('$(DEMO_OUT)'); print(ds.info['total_episodes'], ds.tasks)"
