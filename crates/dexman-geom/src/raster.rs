@@ -289,6 +289,22 @@ pub fn project_silhouette(
     out
 }
 
+/// [`project_silhouette`] with its arguments checked: `t_cam_obj` row-major and rigid, `k` the
+/// row-major intrinsics, the image size positive and bounded.
+pub fn silhouette(
+    vertices: &[P3],
+    t_cam_obj: &[f64; 16],
+    k: &[f64; 9],
+    height: usize,
+    width: usize,
+) -> Result<Vec<bool>> {
+    check_points("vertices", vertices)?;
+    check_image_size(height, width)?;
+    let t = Rigid::from_row_major("T", t_cam_obj)?;
+    let k = check_intrinsics("K", k)?;
+    Ok(project_silhouette(vertices, &t, &k, height, width))
+}
+
 /// Checks an image stack's length against `frames · height · width`.
 pub fn check_stack(
     arg: &str,
@@ -352,5 +368,36 @@ mod tests {
                 assert!(*d >= ZNEAR && d.is_finite());
             }
         }
+    }
+
+    #[test]
+    fn silhouette_marks_the_projected_vertex_and_its_cross() {
+        let k = [10.0, 0.0, 2.0, 0.0, 10.0, 2.0, 0.0, 0.0, 1.0];
+        let eye = Rigid::identity().to_row_major();
+        let m = silhouette(&[[0.0, 0.0, 1.0]], &eye, &k, 5, 5).unwrap();
+        let on: Vec<usize> = (0..25).filter(|&i| m[i]).collect();
+        assert_eq!(on, vec![7, 11, 12, 13, 17]);
+    }
+
+    #[test]
+    fn silhouette_checks_its_arguments() {
+        let k = [10.0, 0.0, 2.0, 0.0, 10.0, 2.0, 0.0, 0.0, 1.0];
+        let eye = Rigid::identity().to_row_major();
+        let v = [[0.0, 0.0, 1.0]];
+        let arg = |r: Result<Vec<bool>>| match r {
+            Err(crate::GeomError::Invalid { arg, .. }) => arg,
+            other => panic!("expected an invalid-input error, got {other:?}"),
+        };
+        assert_eq!(
+            arg(silhouette(&[[f64::NAN, 0.0, 1.0]], &eye, &k, 5, 5)),
+            "vertices"
+        );
+        assert_eq!(arg(silhouette(&v, &eye, &k, 0, 5)), "height/width");
+        let mut scaled = eye;
+        scaled[0] = 2.0;
+        assert_eq!(arg(silhouette(&v, &scaled, &k, 5, 5)), "T");
+        let mut bad_k = k;
+        bad_k[0] = -1.0;
+        assert_eq!(arg(silhouette(&v, &eye, &bad_k, 5, 5)), "K");
     }
 }
