@@ -186,7 +186,7 @@ def run(quick: bool) -> dict:
 
     # Nearest vertices: 100k queries against 20k vertices (tree build included on both sides).
     queries = rng.uniform(-0.1, 0.1, size=(100_000, 3))
-    (i_o, d_o), (d_r, i_r), _ = versus_scipy(
+    nn, (d_r, i_r), _ = versus_scipy(
         res,
         "nearest",
         lambda: geom.nearest_vertices(queries, pts),
@@ -194,8 +194,8 @@ def run(quick: bool) -> dict:
         threads,
         repeats,
     )
-    diffs["nearest"] = float(np.abs(d_o - d_r).max())
-    res["nearest_index_mismatches"] = int(np.sum(i_o != i_r))
+    diffs["nearest"] = float(np.abs(nn.distance - d_r).max())
+    res["nearest_index_mismatches"] = int(np.sum(nn.index != i_r))
 
     # Closest surface points on a real mesh against trimesh.proximity.
     import trimesh

@@ -52,8 +52,10 @@ def metrics(track, truth) -> dict:
         "add_s_auc": geom.auc(geom.add_s(T, G, model), 0.10),
         "add_s_auc_raw": geom.auc(geom.add_s(T, G, model, align=False), 0.10),
         "vsd_auc": geom.auc(geom.vsd(T, G, v, f, depth, masks, K), 0.5, 0.1, higher_is_better=True),
-        "failure_rate": float(geom.failure_rate(T, G, model, masks, K, valid=track.pose_valid)[0]),
-        "stability": float(geom.temporal_stability(T, G)[0]),
+        "failure_rate": float(
+            geom.failure_rate(T, G, model, masks, K, valid=track.pose_valid).rate
+        ),
+        "stability": float(geom.temporal_stability(T, G).mean),
     }
 
 

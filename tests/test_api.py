@@ -162,7 +162,8 @@ def test_degenerate_errors_have_their_own_class():
 
 
 def test_empty_queries_are_fine():
-    idx, d = geom.nearest_vertices(np.zeros((0, 3)), P)
+    nn = geom.nearest_vertices(np.zeros((0, 3)), P)
+    idx, d = nn.index, nn.distance
     assert idx.shape == (0,) and d.shape == (0,)
     res = geom.closest_points_on_mesh(np.zeros((0, 3)), CUBE_V, CUBE_F)
     assert res.points.shape == (0, 3)
@@ -171,7 +172,7 @@ def test_empty_queries_are_fine():
 def test_non_contiguous_and_integer_inputs_are_converted():
     big = np.asfortranarray(np.random.default_rng(1).normal(size=(50, 6)))[:, ::2]
     assert not big.flags.c_contiguous
-    idx, _ = geom.nearest_vertices(big, big)
+    idx = geom.nearest_vertices(big, big).index
     np.testing.assert_array_equal(idx, np.arange(50))
     T = geom.kabsch(np.eye(3, dtype=int) * 2, np.eye(3, dtype=int) * 2)
     np.testing.assert_allclose(T, np.eye(4), atol=1e-12)
@@ -271,14 +272,14 @@ def test_thread_count_can_be_set_and_results_do_not_depend_on_it():
     finally:
         geom.set_num_threads(None)
     assert geom.get_num_threads() == before
-    np.testing.assert_array_equal(one[0], two[0])
-    np.testing.assert_array_equal(one[1], two[1])
+    np.testing.assert_array_equal(one.index, two.index)
+    np.testing.assert_array_equal(one.distance, two.distance)
 
 
 def _child(q):
     rng = np.random.default_rng(5)
     pts, verts = rng.normal(size=(50_000, 3)), rng.normal(size=(5000, 3))
-    q.put(float(geom.nearest_vertices(pts, verts)[1].sum()))
+    q.put(float(geom.nearest_vertices(pts, verts).distance.sum()))
 
 
 def test_kernels_work_in_a_forked_child_after_the_parent_used_the_pool():
@@ -286,7 +287,7 @@ def test_kernels_work_in_a_forked_child_after_the_parent_used_the_pool():
     try:
         rng = np.random.default_rng(5)
         pts, verts = rng.normal(size=(50_000, 3)), rng.normal(size=(5000, 3))
-        expected = float(geom.nearest_vertices(pts, verts)[1].sum())
+        expected = float(geom.nearest_vertices(pts, verts).distance.sum())
         ctx = mp.get_context("fork")
         q = ctx.Queue()
         p = ctx.Process(target=_child, args=(q,))
@@ -305,10 +306,9 @@ def test_dense_vertices_keeps_the_corners_and_fills_the_faces():
     dense = geom.dense_vertices(box.vertices, box.faces, 0.005)
     assert np.allclose(dense[: len(box.vertices)], box.vertices)
     # A point in the middle of a face now has a vertex within the spacing.
-    near = geom.nearest_vertices(np.array([[0.03, 0.0, 0.0]]), dense)[1]
-    assert (
-        near[0] <= 0.005 < geom.nearest_vertices(np.array([[0.03, 0.0, 0.0]]), box.vertices)[1][0]
-    )
+    probe = np.array([[0.03, 0.0, 0.0]])
+    near = geom.nearest_vertices(probe, dense).distance
+    assert near[0] <= 0.005 < geom.nearest_vertices(probe, box.vertices).distance[0]
     assert np.array_equal(geom.dense_vertices(box.vertices, box.faces, 1.0), box.vertices)
     with pytest.raises(InvalidInputError):
         geom.dense_vertices(box.vertices, [[0, 1, 99]], 0.005)

@@ -75,7 +75,8 @@ def ref_vsd(T_pred, T_gt, verts, faces, depth, masks, delta, align):
     Tp = ref_align(T_pred, T_gt) if align else T_pred
     out = []
     for f in range(len(Tp)):
-        rd, rm = geom.rasterize(verts, faces, Tp[f], K, H, W)
+        img = geom.rasterize(verts, faces, Tp[f], K, H, W)
+        rd, rm = img.depth, img.mask
         sel = rm & masks[f] & (depth[f] > 0)
         n = sel.sum()
         out.append(0.0 if n == 0 else np.mean(np.abs(rd[sel] - depth[f][sel]) < delta))
@@ -363,7 +364,8 @@ def box_mesh(extents=(0.1, 0.08, 0.06)) -> tuple[np.ndarray, np.ndarray]:
 def test_vsd_box_true_pose_and_depth_shifts():
     verts, faces = box_mesh()
     T = pose(np.eye(3), [0.0, 0.0, 0.5])  # only the front face is visible
-    d_obs, m_obs = geom.rasterize(verts, faces, T, K, H, W)
+    img = geom.rasterize(verts, faces, T, K, H, W)
+    d_obs, m_obs = img.depth, img.mask
     assert m_obs.sum() > 1000
     T_gt = np.stack([T] * 4)
     T_pred = T_gt.copy()
@@ -383,8 +385,8 @@ def test_vsd_ycb_true_and_shifted_poses():
     rng = np.random.default_rng(9)
     T_gt = camera_trajectory(rng, 3)
     rendered = [geom.rasterize(verts, faces, T, K, H, W) for T in T_gt]
-    depth = np.stack([r[0] for r in rendered])
-    masks = np.stack([r[1] for r in rendered])
+    depth = np.stack([r.depth for r in rendered])
+    masks = np.stack([r.mask for r in rendered])
     assert masks.sum(axis=(1, 2)).min() > 500
     T_pred = T_gt.copy()
     T_pred[1, 2, 3] += 0.05
@@ -410,7 +412,8 @@ def test_vsd_matches_numpy_on_noisy_observations(align):
     depth = np.zeros((L, H, W))
     masks = np.zeros((L, H, W), bool)
     for f in range(L):
-        d, m = geom.rasterize(verts, faces, T_gt[f], K, H, W)
+        img = geom.rasterize(verts, faces, T_gt[f], K, H, W)
+        d, m = img.depth, img.mask
         # Noisy depth, holes (0 = missing) and a mask that misses some pixels and has some
         # spurious ones.
         d = np.where(m, d + rng.normal(scale=0.015, size=d.shape), 0.0)
@@ -437,7 +440,8 @@ def test_vsd_matches_numpy_on_noisy_observations(align):
 def test_vsd_zero_without_qualifying_pixels():
     verts, faces = box_mesh()
     T = pose(np.eye(3), [0.0, 0.0, 0.5])[None]
-    d, m = geom.rasterize(verts, faces, T, K, H, W)
+    img = geom.rasterize(verts, faces, T, K, H, W)
+    d, m = img.depth, img.mask
     # Observed depth all missing, or observed mask empty: no pixel qualifies.
     assert geom.vsd(T, T, verts, faces, np.zeros_like(d), m, K)[0] == 0.0
     assert geom.vsd(T, T, verts, faces, d, np.zeros_like(m), K)[0] == 0.0
@@ -660,7 +664,8 @@ def test_auc_bad_input():
 def test_image_metrics_bad_input():
     verts, faces = box_mesh()
     T = np.stack([pose(np.eye(3), [0.0, 0.0, 0.5])] * 2)
-    d, m = geom.rasterize(verts, faces, T, K, H, W)
+    img = geom.rasterize(verts, faces, T, K, H, W)
+    d, m = img.depth, img.mask
     _raises(r"^delta", geom.vsd, T, T, verts, faces, d, m, K, delta=0.0)
     _raises(r"^delta", geom.vsd, T, T, verts, faces, d, m, K, delta=np.nan)
     neg = d.copy()

@@ -14,7 +14,8 @@ from conftest import random_pose, transform
 def test_nearest_vertices_matches_ckdtree(rng):
     verts = rng.uniform(-1, 1, size=(5000, 3))
     pts = rng.uniform(-1.2, 1.2, size=(3000, 3))
-    idx, d = geom.nearest_vertices(pts, verts)
+    nn = geom.nearest_vertices(pts, verts)
+    idx, d = nn.index, nn.distance
     d_ref, idx_ref = cKDTree(verts).query(pts)
     assert idx.dtype == np.int64 and d.dtype == np.float64
     np.testing.assert_allclose(d, d_ref, rtol=0, atol=1e-12)
@@ -26,7 +27,8 @@ def test_nearest_vertices_on_real_mesh_with_duplicate_vertices(ycb_mesh, rng):
     # OBJ texture seams duplicate vertices; the distances must still be exact.
     assert len(np.unique(verts, axis=0)) < len(verts)
     pts = verts[rng.integers(0, len(verts), 2000)] + rng.normal(scale=0.01, size=(2000, 3))
-    idx, d = geom.nearest_vertices(pts, verts)
+    nn = geom.nearest_vertices(pts, verts)
+    idx, d = nn.index, nn.distance
     d_ref, _ = cKDTree(verts).query(pts)
     np.testing.assert_allclose(d, d_ref, rtol=0, atol=1e-12)
     np.testing.assert_allclose(np.linalg.norm(verts[idx] - pts, axis=1), d, atol=1e-12)
@@ -39,12 +41,13 @@ def test_nearest_vertices_on_degenerate_point_sets():
     line[:, 0] = np.repeat(np.arange(50), 10) * 0.01
     for verts in (np.repeat(grid, 3, axis=0), line, np.zeros((100, 3))):
         pts = np.random.default_rng(0).uniform(-0.1, 0.5, size=(400, 3))
-        _, d = geom.nearest_vertices(pts, verts)
+        d = geom.nearest_vertices(pts, verts).distance
         np.testing.assert_allclose(d, cKDTree(verts).query(pts)[0], atol=1e-12)
 
 
 def test_nearest_vertices_accepts_lists_and_float32():
-    idx, d = geom.nearest_vertices([[0.0, 0.0, 0.1]], np.eye(3, dtype=np.float32))
+    nn = geom.nearest_vertices([[0.0, 0.0, 0.1]], np.eye(3, dtype=np.float32))
+    idx, d = nn.index, nn.distance
     assert idx.tolist() == [2]
     assert d[0] == pytest.approx(0.9)
 

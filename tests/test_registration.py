@@ -44,7 +44,8 @@ def test_random_rigid_transforms_are_recovered(seed, n, scale):
     T = random_pose(rng, scale)
     est = geom.kabsch(P, transform(T, P))
     np.testing.assert_allclose(est, T, atol=1e-9 * max(1.0, scale))
-    S, s = geom.umeyama(P, 0.5 * transform(T, P))
+    sim = geom.umeyama(P, 0.5 * transform(T, P))
+    S, s = sim.T, sim.scale
     assert s == pytest.approx(0.5, abs=1e-9)
     np.testing.assert_allclose(S[:3, :3], 0.5 * T[:3, :3], atol=1e-9)
 
@@ -53,13 +54,15 @@ def test_umeyama_recovers_similarity_and_is_least_squares(rng):
     P = rng.normal(size=(100, 3))
     R = random_rotation(rng)
     Q = 2.5 * P @ R.T + [1.0, 2.0, 3.0]
-    S, s = geom.umeyama(P, Q)
+    sim = geom.umeyama(P, Q)
+    S, s = sim.T, sim.scale
     assert s == pytest.approx(2.5, abs=1e-12)
     np.testing.assert_allclose(S[:3, :3], 2.5 * R, atol=1e-12)
     np.testing.assert_allclose(S[:3, 3], [1, 2, 3], atol=1e-12)
     # With noise, no small perturbation of the answer does better.
     Qn = Q + rng.normal(scale=0.1, size=Q.shape)
-    S, s = geom.umeyama(P, Qn)
+    sim = geom.umeyama(P, Qn)
+    S, s = sim.T, sim.scale
 
     def cost(M):
         return np.sum((P @ M[:3, :3].T + M[:3, 3] - Qn) ** 2)
@@ -79,12 +82,14 @@ def test_kabsch_ransac_survives_outliers_and_is_deterministic(rng):
     Q = transform(T, P) + rng.normal(scale=5e-4, size=P.shape)
     bad = rng.random(300) < 0.4
     Q[bad] += rng.uniform(-0.2, 0.2, size=(bad.sum(), 3))
-    est, inliers = geom.kabsch_ransac(P, Q, threshold=3e-3, seed=7)
+    fit = geom.kabsch_ransac(P, Q, threshold=3e-3, seed=7)
+    est, inliers = fit.T, fit.inliers
     assert np.abs(est - T).max() < 2e-3
     assert (inliers == ~bad).mean() > 0.97
     plain = geom.kabsch(P, Q)
     assert np.abs(plain - T).max() > 10 * np.abs(est - T).max()  # the robust variant matters
-    est2, inliers2 = geom.kabsch_ransac(P, Q, threshold=3e-3, seed=7)
+    fit = geom.kabsch_ransac(P, Q, threshold=3e-3, seed=7)
+    est2, inliers2 = fit.T, fit.inliers
     np.testing.assert_array_equal(est, est2)
     np.testing.assert_array_equal(inliers, inliers2)
 
@@ -99,9 +104,10 @@ def test_batched_forms_equal_single_calls_and_report_bad_frames(rng):
     Tb = geom.kabsch_batch(P, Q)
     for b in range(B):
         np.testing.assert_allclose(Tb[b], geom.kabsch(P[b], Q[b]), atol=1e-14)
-    Sb, sb = geom.umeyama_batch(P, Q)
+    sim = geom.umeyama_batch(P, Q)
+    Sb, sb = sim.T, sim.scale
     assert Sb.shape == (B, 4, 4) and sb.shape == (B,)
-    np.testing.assert_allclose(Sb[3], geom.umeyama(P[3], Q[3])[0], atol=1e-14)
+    np.testing.assert_allclose(Sb[3], geom.umeyama(P[3], Q[3]).T, atol=1e-14)
     P[5] = 0.0  # a frame whose points coincide
     with pytest.raises(DegenerateGeometryError, match=r"P\[5\]"):
         geom.kabsch_batch(P, Q)
@@ -116,7 +122,8 @@ def test_fit_plane_matches_numpy_svd(rng):
     pts = (
         rng.uniform(-1, 1, size=(500, 2)) @ basis + 1.2 * n + rng.normal(scale=1e-3, size=(500, 3))
     )
-    normal, d = geom.fit_plane(pts)
+    plane = geom.fit_plane(pts)
+    normal, d = plane.normal, plane.offset
     c = pts.mean(0)
     ref = np.linalg.svd(pts - c)[2][-1]
     ref = ref if -ref @ c >= 0 else -ref
@@ -132,12 +139,14 @@ def test_fit_plane_ransac_ignores_clutter(rng):
     table += rng.normal(scale=2e-3, size=table.shape)
     clutter = rng.uniform([-0.2, -0.2, 0.3], [0.2, 0.2, 0.69], size=(400, 3))
     pts = rng.permutation(np.r_[table, clutter])
-    normal, d, inliers = geom.fit_plane_ransac(pts, 0.01, seed=3)
+    plane = geom.fit_plane_ransac(pts, 0.01, seed=3)
+    normal, d, inliers = plane.normal, plane.offset, plane.inliers
     assert abs(normal @ [0, 0, -1]) > 1 - 1e-4 and d == pytest.approx(0.7, abs=1e-3)
     assert inliers.sum() >= 795 and inliers.sum() < 830
-    n_ls, _ = geom.fit_plane(pts)
+    n_ls = geom.fit_plane(pts).normal
     assert abs(n_ls @ [0, 0, 1]) < abs(normal @ [0, 0, 1])  # least squares is pulled off
-    n2, d2 = geom.fit_plane(pts, ransac_threshold=0.01, seed=3)
+    plane = geom.fit_plane(pts, ransac_threshold=0.01, seed=3)
+    n2, d2 = plane.normal, plane.offset
     np.testing.assert_array_equal(n2, normal)
     assert d2 == d
 
@@ -152,7 +161,7 @@ def test_icp_point_to_plane_on_real_mesh(ycb_mesh, rng):
     # The source is the object seen at the pose inverse to T; ICP must find T from identity.
     source = transform(np.linalg.inv(T), source_obj)
     res = geom.icp(source, target, max_correspondence_distance=0.03, max_iterations=60)
-    T_est, fitness, rmse = res
+    T_est, fitness, rmse = res.T, res.fitness, res.rmse
     assert np.abs(T_est[:3, 3] - T[:3, 3]).max() < 2e-3
     ang = np.linalg.norm(Rotation.from_matrix(T_est[:3, :3] @ T[:3, :3].T).as_rotvec())
     assert ang < 0.02
@@ -199,7 +208,8 @@ def test_kabsch_ransac_on_a_large_cloud_with_half_outliers():
     Q = P @ R.T + [0.1, 0.2, 0.3]
     out = rng.random(n) < 0.5
     Q[out] = rng.uniform(-1, 1, (out.sum(), 3))
-    T, inliers = geom.kabsch_ransac(P, Q, threshold=0.01)
+    fit = geom.kabsch_ransac(P, Q, threshold=0.01)
+    T, inliers = fit.T, fit.inliers
     assert np.abs(T[:3, :3] - R).max() < 1e-9
     assert inliers.sum() >= (~out).sum()
 

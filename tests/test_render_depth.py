@@ -63,7 +63,8 @@ def test_rasterize_matches_ray_casting_on_ycb(name):
     f = 1.1 * height * z / extent  # the object spans most of the image height
     K = intrinsics(f, 31.7, 23.4)
     T = pose(rot(rng), [0.005, -0.003, z])
-    depth, mask = geom.rasterize(verts, faces, T, K, height, width)
+    img = geom.rasterize(verts, faces, T, K, height, width)
+    depth, mask = img.depth, img.mask
     assert depth.shape == mask.shape == (height, width)
     assert depth.dtype == np.float64 and mask.dtype == np.bool_
     ref_depth, ref_mask = ray_cast(verts, faces, T, K, height, width)
@@ -81,10 +82,12 @@ def test_rasterize_batch_equals_single_calls():
     rng = np.random.default_rng(20)
     K = intrinsics(300.0, 40.0, 30.0)
     Ts = np.stack([pose(rot(rng), [rng.normal(scale=0.02), 0.0, 0.4]) for _ in range(5)])
-    depth, mask = geom.rasterize(verts, faces, Ts, K, 60, 80)
+    img = geom.rasterize(verts, faces, Ts, K, 60, 80)
+    depth, mask = img.depth, img.mask
     assert depth.shape == mask.shape == (5, 60, 80)
     for i, T in enumerate(Ts):
-        d, m = geom.rasterize(verts, faces, T, K, 60, 80)
+        img = geom.rasterize(verts, faces, T, K, 60, 80)
+        d, m = img.depth, img.mask
         np.testing.assert_array_equal(depth[i], d)
         np.testing.assert_array_equal(mask[i], m)
     # The frames differ (the batch does not repeat one render).
@@ -105,7 +108,8 @@ def test_rasterize_clips_at_the_near_plane(name, R, t):
     T = pose(R, t)
     cam_z = apply(T, verts)[:, 2]
     assert cam_z.min() < -0.02 and cam_z.max() > 0.03
-    depth, mask = geom.rasterize(verts, faces, T, K, 24, 32)
+    img = geom.rasterize(verts, faces, T, K, 24, 32)
+    depth, mask = img.depth, img.mask
     assert mask.sum() > 100
     assert np.all(np.isfinite(depth))
     assert np.all(depth[mask] >= ZNEAR)
@@ -120,13 +124,15 @@ def test_rasterize_clips_at_the_near_plane(name, R, t):
 def test_rasterize_triangle_crossing_the_camera_plane():
     # A triangle from z = −1 to z = 1 straight ahead must not wrap around the image.
     v = np.array([[0.0, 0.0, -1.0], [0.05, 0.0, 1.0], [-0.05, 0.0, 1.0]])
-    depth, mask = geom.rasterize(v, [[0, 1, 2]], np.eye(4), intrinsics(50.0, 16.0, 16.0), 32, 32)
+    img = geom.rasterize(v, [[0, 1, 2]], np.eye(4), intrinsics(50.0, 16.0, 16.0), 32, 32)
+    depth, mask = img.depth, img.mask
     assert np.all(np.isfinite(depth))
     assert np.all(depth[mask] >= ZNEAR)
     # A triangle entirely behind the camera draws nothing.
-    depth, mask = geom.rasterize(
+    img = geom.rasterize(
         -v - [0, 0, 1.5], [[0, 1, 2]], np.eye(4), intrinsics(50.0, 16.0, 16.0), 32, 32
     )
+    depth, mask = img.depth, img.mask
     assert not mask.any() and not depth.any()
 
 
@@ -134,7 +140,8 @@ def test_rasterize_fronto_parallel_square_hand_computed():
     v, f = square(0.1)
     T = pose(np.eye(3), [0.0, 0.0, 1.0])
     # u, v = 100 · (±0.1) / 1 + 31.5 ∈ [21.5, 41.5]: pixel centres 22..41 in each direction.
-    depth, mask = geom.rasterize(v, f, T, intrinsics(100.0, 31.5, 31.5), 64, 64)
+    img = geom.rasterize(v, f, T, intrinsics(100.0, 31.5, 31.5), 64, 64)
+    depth, mask = img.depth, img.mask
     expected = np.zeros((64, 64), bool)
     expected[22:42, 22:42] = True
     np.testing.assert_array_equal(mask, expected)
@@ -148,7 +155,8 @@ def test_rasterize_rectangle_anisotropic_focal_hand_computed():
     v = np.array([[0.0, -0.05, 0.0], [0.1, -0.05, 0.0], [0.1, 0.05, 0.0], [0.0, 0.05, 0.0]])
     f = np.array([[0, 2, 1], [0, 3, 2]])  # the other winding
     K = intrinsics(200.0, 10.25, 20.25, fy=100.0)
-    depth, mask = geom.rasterize(v, f, pose(np.eye(3), [0, 0, 2.0]), K, 40, 30)
+    img = geom.rasterize(v, f, pose(np.eye(3), [0, 0, 2.0]), K, 40, 30)
+    depth, mask = img.depth, img.mask
     expected = np.zeros((40, 30), bool)
     expected[18:23, 11:21] = True
     np.testing.assert_array_equal(mask, expected)
@@ -163,7 +171,8 @@ def test_rasterize_tilted_plane_depth_is_perspective_correct():
     v[:, 2] = 0.5 * v[:, 0]
     f = np.array([[0, 1, 2], [0, 2, 3]])
     K = intrinsics(40.0, 20.3, 15.6)
-    depth, mask = geom.rasterize(v, f, pose(np.eye(3), [0, 0, 1.0]), K, 32, 40)
+    img = geom.rasterize(v, f, pose(np.eye(3), [0, 0, 1.0]), K, 32, 40)
+    depth, mask = img.depth, img.mask
     assert mask.sum() > 200
     rows, cols = np.nonzero(mask)
     xn = (cols - K[0, 2]) / K[0, 0]
@@ -181,7 +190,8 @@ def test_rasterize_keeps_the_nearest_surface():
     v = np.concatenate([v1 + np.array([0, 0, 1.0]), v2 + np.array([0, 0, 0.5])])
     f = np.concatenate([f1, f2 + 4])
     K = intrinsics(50.0, 24.5, 24.5)
-    depth, mask = geom.rasterize(v, f, np.eye(4), K, 50, 50)
+    img = geom.rasterize(v, f, np.eye(4), K, 50, 50)
+    depth, mask = img.depth, img.mask
     # Near square: 50·0.05/0.5 = 5 px → u ∈ [19.5, 29.5], 10×10 pixels at depth 0.5.
     near = np.zeros((50, 50), bool)
     near[20:30, 20:30] = True
@@ -253,17 +263,19 @@ def test_affine_align_matches_lstsq():
     dst[1, :3] = [-0.5, np.nan, np.inf]
     mask = rng.uniform(size=src.shape) < 0.6
     usable = (src > 0) & (dst > 0) & np.isfinite(src) & np.isfinite(dst)
-    alpha, beta = geom.affine_align(src, dst, mask)
+    fit = geom.affine_align(src, dst, mask)
+    alpha, beta = fit.alpha, fit.beta
     ref = lstsq_affine(src, dst, mask & usable)
     np.testing.assert_allclose([alpha, beta], ref, rtol=1e-9, atol=1e-12)
     assert abs(alpha - 1.3) < 0.02 and abs(beta - 0.12) < 0.03
     # Without a mask every usable pixel counts; the mask changes the answer.
-    got = geom.affine_align(src, dst)
+    fit = geom.affine_align(src, dst)
+    got = (fit.alpha, fit.beta)
     np.testing.assert_allclose(got, lstsq_affine(src, dst, usable), rtol=1e-9, atol=1e-12)
     assert got != (alpha, beta)
     # 1-D depth lists work too.
-    got = geom.affine_align(src.ravel(), dst.ravel(), mask.ravel())
-    np.testing.assert_allclose(got, (alpha, beta), rtol=1e-12)
+    fit = geom.affine_align(src.ravel(), dst.ravel(), mask.ravel())
+    np.testing.assert_allclose((fit.alpha, fit.beta), (alpha, beta), rtol=1e-12)
 
 
 def test_affine_align_exact_map_and_masked_outliers():
@@ -273,10 +285,12 @@ def test_affine_align_exact_map_and_masked_outliers():
     mask = np.ones(src.shape, bool)
     dst[:3] = 10.0  # outliers outside the mask
     mask[:3] = False
-    alpha, beta = geom.affine_align(src, dst, mask)
+    fit = geom.affine_align(src, dst, mask)
+    alpha, beta = fit.alpha, fit.beta
     assert alpha == pytest.approx(0.8, abs=1e-12) and beta == pytest.approx(-0.05, abs=1e-12)
     # Two pixels are enough: (1, 2) → (3, 5) gives α = 2, β = 1.
-    assert geom.affine_align([1.0, 2.0], [3.0, 5.0]) == pytest.approx((2.0, 1.0))
+    fit = geom.affine_align([1.0, 2.0], [3.0, 5.0])
+    assert (fit.alpha, fit.beta) == pytest.approx((2.0, 1.0))
 
 
 def test_affine_align_degenerate():
@@ -330,7 +344,8 @@ def test_unproject_rendered_depth_lies_on_the_surface():
     v, f = square(0.3)
     v[:, 2] = 0.5 * v[:, 0]
     K = intrinsics(40.0, 20.3, 15.6)
-    depth, mask = geom.rasterize(v, f, pose(np.eye(3), [0, 0, 1.0]), K, 32, 40)
+    img = geom.rasterize(v, f, pose(np.eye(3), [0, 0, 1.0]), K, 32, 40)
+    depth, mask = img.depth, img.mask
     pts = geom.unproject_depth(depth, K, mask)
     assert len(pts) == mask.sum()
     np.testing.assert_allclose(pts[:, 2], 1.0 + 0.5 * pts[:, 0], atol=1e-12)
@@ -368,7 +383,8 @@ def test_hand_width_scale_from_rescaled_depth():
     box = trimesh.creation.box(extents=(0.09, 0.02, 0.1))
     v, f = np.asarray(box.vertices), np.asarray(box.faces)
     K = intrinsics(300.0, 39.5, 29.5)
-    depth, mask = geom.rasterize(v, f, pose(np.eye(3), [0.01, 0.0, 0.5]), K, 60, 80)
+    img = geom.rasterize(v, f, pose(np.eye(3), [0.01, 0.0, 0.5]), K, 60, 80)
+    depth, mask = img.depth, img.mask
     metric = geom.unproject_depth(depth, K, mask)
     s = 1.35
     scaled = geom.unproject_depth(depth / s, K, mask)
@@ -458,8 +474,10 @@ def test_affine_align_far_from_zero_and_on_stacks():
     rng = np.random.default_rng(0)
     for base, spread in ((1e4, 1e-3), (1e5, 1e-2)):
         s = base + rng.uniform(0.5, 1.5, (48, 64)) * spread
-        a, b = geom.affine_align(s, 2 * s + 1)
+        fit = geom.affine_align(s, 2 * s + 1)
+        a, b = fit.alpha, fit.beta
         assert a == pytest.approx(2, rel=1e-4)
     stack = rng.uniform(0.5, 1.5, (3, 8, 8))
-    a, b = geom.affine_align(stack, 0.5 * stack + 0.25)
+    fit = geom.affine_align(stack, 0.5 * stack + 0.25)
+    a, b = fit.alpha, fit.beta
     assert (a, b) == (pytest.approx(0.5), pytest.approx(0.25))

@@ -144,9 +144,9 @@ def _mask_iou(track, C: np.ndarray, object_poses: np.ndarray, frames: np.ndarray
         return None
     H, W = track.masks.shape[1:]
     T_cam_world = np.linalg.inv(C @ track.T_sim_cam)
-    _, rendered = geom.rasterize(
+    rendered = geom.rasterize(
         track.vertices, track.faces, T_cam_world @ object_poses, track.K, H, W
-    )
+    ).mask
     demo = track.masks[frames]
     keep = demo.reshape(len(demo), -1).any(axis=1)
     if not keep.any():

@@ -344,7 +344,8 @@ def align_depth_chunks(
             m = regions[lo:hi] & (src > 0) & (dst > 0)
             if m.sum() < 20:
                 m = (src > 0) & (dst > 0)
-            a, b = geom.affine_align(src, dst, m) if m.any() else (1.0, 0.0)
+            fit = geom.affine_align(src, dst, m) if m.any() else geom.AffineDepth(1.0, 0.0)
+            a, b = fit.alpha, fit.beta
         aligned = np.where(d > 0, a * d + b, 0.0)
         out[start : start + len(d)] = aligned
         maps.append((float(a), float(b)))
@@ -468,7 +469,7 @@ def _fit(observed, model, T_cam_obj, cfg, iterations=None):
         )
     except ConvergenceError:
         return T_cam_obj, 0.0, np.inf
-    T_obj_cam, fitness, rmse = res
+    T_obj_cam, fitness, rmse = res.T, res.fitness, res.rmse
     return np.linalg.inv(T_obj_cam), float(fitness), float(rmse)
 
 
@@ -497,7 +498,7 @@ def _initial_pose(observed, vertices, faces, cfg, up=None, forward=None, mask=No
             T, fitness, rmse = _fit(sub, model, T, cfg, iterations=20)
             score = fitness - 20.0 * min(rmse, 0.05)
             if mask is not None:
-                _, rendered = geom.rasterize(vertices * s, faces, T, K, *mask.shape)
+                rendered = geom.rasterize(vertices * s, faces, T, K, *mask.shape).mask
                 score += geom.mask_iou(rendered, mask)
             found.append((score, T, s))
     top = max(f[0] for f in found)
@@ -563,9 +564,10 @@ def _track_poses(gray, depth, masks, K, T0, model, cfg):
                 v = va & vb
                 if v.sum() >= 6:
                     try:
-                        dT, inl = geom.kabsch_ransac(
+                        fit = geom.kabsch_ransac(
                             Pa[v], Pb[v], cfg.kabsch_threshold, seed=cfg.seed + i
                         )
+                        dT, inl = fit.T, fit.inliers
                         if inl.sum() >= 4:
                             pred = dT @ prev
                     except DexmanError:
@@ -605,7 +607,8 @@ def align_scene(
     """``T_sim_cam`` and the table height (App. A.4)."""
     if len(table_points_cam) < 50:
         raise DemoError("scene: fewer than 50 table points in the first frame: cannot find gravity")
-    n, d, _inl = geom.fit_plane_ransac(table_points_cam, cfg.table_threshold, seed=cfg.seed)
+    plane = geom.fit_plane_ransac(table_points_cam, cfg.table_threshold, seed=cfg.seed)
+    n, d = plane.normal, plane.offset
     R1 = _rotation_between(n, np.array([0.0, 0.0, 1.0]))
     if hips_cam is not None:
         right = R1 @ (hips_cam[1] - hips_cam[0])
@@ -651,7 +654,7 @@ def _scene_axes(depth0, mask0, hand_masks, demo, cfg):
     pts = _table_points(depth0, mask0, hand_masks, demo.K)
     if len(pts) < 50:
         return None, None
-    up, _, _ = geom.fit_plane_ransac(pts, cfg.table_threshold, seed=cfg.seed)
+    up = geom.fit_plane_ransac(pts, cfg.table_threshold, seed=cfg.seed).normal
     body = demo.body()
     if body is not None:
         hips = np.nanmedian(body[0], axis=0)

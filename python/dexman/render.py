@@ -138,7 +138,8 @@ def render_episode(
         box = trimesh.creation.box(extents=[*table["size"], table["thickness"]])
         Tt = np.eye(4)
         Tt[:3, 3] = [*table["center"], table["height"] - table["thickness"] / 2]
-        td, tmask = geom.rasterize(box.vertices, box.faces, T_cam_world @ Tt, K, H, W)
+        rendering = geom.rasterize(box.vertices, box.faces, T_cam_world @ Tt, K, H, W)
+        td, tmask = rendering.depth, rendering.mask
     width = 2 * W if frames is not None else W
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -148,12 +149,14 @@ def render_episode(
         raise InvalidInputError(f"{out}: cannot write a video here")
     try:
         for t in range(len(q)):
-            rd, rmask = geom.rasterize(rm.vertices(q[t], base), rm.faces, T_cam_world, K, H, W)
+            rendering = geom.rasterize(rm.vertices(q[t], base), rm.faces, T_cam_world, K, H, W)
+            rd, rmask = rendering.depth, rendering.mask
             img = np.full((H, W, 3), 0.97)
             od_all = np.zeros((H, W))
             omask_all = np.zeros((H, W), bool)
             for o in range(poses.shape[1]):
-                od, om = geom.rasterize(ov, of, T_cam_world @ poses[t, o], K, H, W)
+                rendering = geom.rasterize(ov, of, T_cam_world @ poses[t, o], K, H, W)
+                od, om = rendering.depth, rendering.mask
                 closer = om & (~omask_all | (od < od_all))
                 od_all[closer] = od[closer]
                 omask_all |= om

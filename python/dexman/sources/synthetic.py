@@ -419,8 +419,10 @@ def generate(spec: SynthSpec, out_dir: str | os.PathLike, seed: int = 0) -> Path
     T_table = np.eye(4)
     T_table[:3, 3] = [0.45, 0.0, spec.table_height - 0.02]
     tv, tf = np.asarray(table.vertices), np.asarray(table.faces, np.int64)
-    d_table, m_table = geom.rasterize(tv, tf, T_cam_sim @ T_table, K, H, W)
-    d_obj, m_obj = geom.rasterize(vertices, faces, T_cam_obj, K, H, W)
+    rendering = geom.rasterize(tv, tf, T_cam_sim @ T_table, K, H, W)
+    d_table, m_table = rendering.depth, rendering.mask
+    rendering = geom.rasterize(vertices, faces, T_cam_obj, K, H, W)
+    d_obj, m_obj = rendering.depth, rendering.mask
     phases_obj = np.c_[rng.normal(size=(6, 3)), rng.uniform(0, 2 * np.pi, 6)]
     phases_tab = np.c_[rng.normal(size=(6, 3)), rng.uniform(0, 2 * np.pi, 6)]
     colour = rng.uniform(0.3, 1.0, 3)
@@ -444,7 +446,8 @@ def generate(spec: SynthSpec, out_dir: str | os.PathLike, seed: int = 0) -> Path
             for s in range(2):
                 if not np.isnan(hands_cam[i, s]).any():
                     hv, hf = _hand_mesh(hands_cam[i, s])
-                    d, m = geom.rasterize(hv, hf, np.eye(4), K, H, W)
+                    rendering = geom.rasterize(hv, hf, np.eye(4), K, H, W)
+                    d, m = rendering.depth, rendering.mask
                     dh = np.minimum(dh, np.where(m, d, big))
         depth = np.minimum(np.minimum(dt, do), dh)
         which = np.argmin(np.stack([dt, do, dh]), axis=0)
