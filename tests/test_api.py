@@ -4,6 +4,7 @@ step with the module, thread control, and fork safety."""
 from __future__ import annotations
 
 import ast
+import importlib.util
 import inspect
 import multiprocessing as mp
 import threading
@@ -257,6 +258,21 @@ def test_stub_matches_the_compiled_module():
                 got = [p for p in inspect.signature(attr).parameters if p != "self"]
                 assert got == params, f"{cname}.{m}"
     assert (Path(dexman.__file__).parent / "py.typed").is_file()
+
+
+def test_stub_is_what_the_generator_writes(tmp_path):
+    """``tools/gen_stub.py --check`` passes on the committed stub and fails on a stale one."""
+    path = Path(__file__).resolve().parents[1] / "tools" / "gen_stub.py"
+    spec = importlib.util.spec_from_file_location("gen_stub", path)
+    gen_stub = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(gen_stub)
+    stub = Path(_core.__file__).with_name("_core.pyi")
+    assert gen_stub.main(["--check", "--stub", str(stub)]) == 0
+    stale = tmp_path / "_core.pyi"
+    text = stub.read_text()
+    assert "def kabsch(p: F64, q: F64," in text
+    stale.write_text(text.replace("def kabsch(p: F64, q: F64,", "def kabsch(p: F64,"))
+    assert gen_stub.main(["--check", "--stub", str(stale)]) == 1
 
 
 def test_thread_count_can_be_set_and_results_do_not_depend_on_it():
