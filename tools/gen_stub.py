@@ -135,8 +135,8 @@ PROPERTIES: dict[str, str] = {
 STUB = Path(__file__).resolve().parents[1] / "python" / "dexman" / "_core.pyi"
 
 
-class MissingType(KeyError):
-    pass
+class MissingType(LookupError):
+    """A function, parameter or property of the module that the type tables do not cover."""
 
 
 def _signature(qualname: str, obj, method: bool = False) -> str:

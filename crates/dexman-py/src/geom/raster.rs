@@ -21,7 +21,8 @@ fn rasterize<'py>(
     let f = conv::faces(&faces, "faces")?;
     let kk = conv::matrix3(&k, "K")?;
     let poses = conv::transforms(&t, "T")?;
-    // A single pose renders on the calling thread's pool without the batch's copies.
+    // One pose is split across the threads by image rows, a stack by poses; T's rank also
+    // gives the images' shape.
     let (r, frames) = match t.ndim() {
         2 => (
             py.detach(|| raster::rasterize(v, f, &poses[0], &kk, height, width))
