@@ -50,7 +50,8 @@ def align_depth_chunks(
             m = regions[lo:hi] & (src > 0) & (dst > 0)
             if m.sum() < 20:
                 m = (src > 0) & (dst > 0)
-            a, b = geom.affine_align(src, dst, m) if m.any() else (1.0, 0.0)
+            fit = geom.affine_align(src, dst, m) if m.any() else geom.AffineDepth(1.0, 0.0)
+            a, b = fit.alpha, fit.beta
         aligned = np.where(d > 0, a * d + b, 0.0)
         out[start : start + len(d)] = aligned
         maps.append((float(a), float(b)))

@@ -42,7 +42,6 @@ from dexman import _rotations as rotations
 from dexman import geom, sim
 from dexman import robot as robot_mod
 from dexman.errors import InvalidInputError
-from dexman.perception.pose import sample_surface
 from dexman.retarget import Reference
 from dexman.rl import rewards as R
 
@@ -210,7 +209,7 @@ class TrackingTask:
             self.prior[f, j // 9, j % 9, o] = True
             self.prior_v[f, j // 9, j % 9, o] = verts[o][v]
         self.surface = [
-            torch.tensor(sample_surface(o.vertices, o.faces, 256), dtype=torch.float32)
+            torch.tensor(geom.sample_surface(o.vertices, o.faces, 256), dtype=torch.float32)
             for o in d.scene.objects
         ]
 
