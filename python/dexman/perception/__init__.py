@@ -36,7 +36,7 @@ from dexman.perception.align import align_scene, scene_axes, table_points
 from dexman.perception.depth import align_depth_chunks, hand_depth_scale
 from dexman.perception.hands import detect_body, detect_hands
 from dexman.perception.masks import box_mask, propagate_mask
-from dexman.perception.pose import initial_pose, sample_surface, track_poses
+from dexman.perception.pose import initial_pose, track_poses
 from dexman.perception.track import HandObjectTrack, PerceptionConfig
 from dexman.sources import Demo, MocapDemo
 
@@ -140,7 +140,7 @@ def perceive(
     scale = 1.0
     if poses_sidecar is not None:
         T_cam_obj = poses_sidecar
-        model = sample_surface(vertices, faces, cfg.model_points, cfg.seed)
+        model = geom.sample_surface(vertices, faces, cfg.model_points, cfg.seed)
         conf = np.ones(len(T_cam_obj))
         notes.append("object poses: sidecar")
     else:

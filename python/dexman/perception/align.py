@@ -43,7 +43,8 @@ def align_scene(
     """
     if len(table_points_cam) < 50:
         raise DemoError("scene: fewer than 50 table points in the first frame: cannot find gravity")
-    n, d, _inl = geom.fit_plane_ransac(table_points_cam, cfg.table_threshold, seed=cfg.seed)
+    plane = geom.fit_plane_ransac(table_points_cam, cfg.table_threshold, seed=cfg.seed)
+    n, d = plane.normal, plane.offset
     R1 = _rotation_between(n, np.array([0.0, 0.0, 1.0]))
     if hips_cam is not None:
         right = R1 @ (hips_cam[1] - hips_cam[0])
@@ -92,7 +93,7 @@ def scene_axes(depth0, mask0, hand_masks, demo, cfg):
     pts = table_points(depth0, mask0, hand_masks, demo.K)
     if len(pts) < 50:
         return None, None
-    up, _, _ = geom.fit_plane_ransac(pts, cfg.table_threshold, seed=cfg.seed)
+    up = geom.fit_plane_ransac(pts, cfg.table_threshold, seed=cfg.seed).normal
     body = demo.body()
     if body is not None:
         hips = np.nanmedian(body[0], axis=0)

@@ -11,18 +11,7 @@ import numpy as np
 from dexman import geom
 from dexman.errors import ConvergenceError, DexmanError
 
-__all__ = ["fit_pose", "initial_pose", "sample_surface", "track_poses"]
-
-
-def sample_surface(vertices, faces, n, seed=0) -> np.ndarray:
-    """``(≈n, 3)`` points spread evenly over a mesh's surface (its frame), for a seed."""
-    import trimesh
-
-    mesh = trimesh.Trimesh(vertices, faces, process=False)
-    pts, _ = trimesh.sample.sample_surface_even(mesh, n, seed=seed)
-    if len(pts) < n // 2:
-        pts, _ = trimesh.sample.sample_surface(mesh, n, seed=seed)
-    return np.asarray(pts, np.float64)
+__all__ = ["fit_pose", "initial_pose", "track_poses"]
 
 
 def _rotations() -> list[np.ndarray]:
@@ -54,7 +43,7 @@ def fit_pose(observed, model, T_cam_obj, cfg, iterations=None):
         )
     except ConvergenceError:
         return T_cam_obj, 0.0, np.inf
-    T_obj_cam, fitness, rmse = res
+    T_obj_cam, fitness, rmse = res.T, res.fitness, res.rmse
     return np.linalg.inv(T_obj_cam), float(fitness), float(rmse)
 
 
@@ -71,7 +60,7 @@ def initial_pose(observed, vertices, faces, cfg, up=None, forward=None, mask=Non
     normally upright in their own frame) is kept, so the choice is stable and canonical."""
     centre = observed.mean(axis=0)
     found = []
-    base = sample_surface(vertices, faces, cfg.model_points, cfg.seed)
+    base = geom.sample_surface(vertices, faces, cfg.model_points, cfg.seed)
     sub = observed[np.random.default_rng(cfg.seed).permutation(len(observed))[:400]]
     for s in cfg.scales:
         model = base * s
@@ -83,7 +72,7 @@ def initial_pose(observed, vertices, faces, cfg, up=None, forward=None, mask=Non
             T, fitness, rmse = fit_pose(sub, model, T, cfg, iterations=20)
             score = fitness - 20.0 * min(rmse, 0.05)
             if mask is not None:
-                _, rendered = geom.rasterize(vertices * s, faces, T, K, *mask.shape)
+                rendered = geom.rasterize(vertices * s, faces, T, K, *mask.shape).mask
                 score += geom.mask_iou(rendered, mask)
             found.append((score, T, s))
     top = max(f[0] for f in found)
@@ -149,9 +138,10 @@ def track_poses(gray, depth, masks, K, T0, model, cfg):
                 v = va & vb
                 if v.sum() >= 6:
                     try:
-                        dT, inl = geom.kabsch_ransac(
+                        fit = geom.kabsch_ransac(
                             Pa[v], Pb[v], cfg.kabsch_threshold, seed=cfg.seed + i
                         )
+                        dT, inl = fit.T, fit.inliers
                         if inl.sum() >= 4:
                             pred = dT @ prev
                     except DexmanError:

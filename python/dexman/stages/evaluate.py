@@ -99,9 +99,9 @@ def mask_iou(track: HandObjectTrack, placed: PlacedScene, object_poses, frames):
         return None
     H, W = track.masks.shape[1:]
     T_cam_world = np.linalg.inv(placed.camera(track))
-    _, rendered = geom.rasterize(
+    rendered = geom.rasterize(
         track.vertices, track.faces, T_cam_world @ object_poses, track.K, H, W
-    )
+    ).mask
     demo = track.masks[frames]
     keep = demo.reshape(len(demo), -1).any(axis=1)
     if not keep.any():
