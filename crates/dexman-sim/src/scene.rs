@@ -466,6 +466,9 @@ impl SceneWorld {
                 .multibody_joints
                 .get_multibody_mut(id)
                 .expect("exists");
+            // Tree-sparse dynamics: gyroscopic and Coriolis forces explicit, as MuJoCo's
+            // `implicitfast` integrator (the description's) treats them.
+            mb.set_tree_sparse(true);
             let mine: Vec<(usize, usize)> = joints
                 .iter()
                 .enumerate()
