@@ -3,19 +3,19 @@
 //! and per-keypoint contact forces.
 //!
 //! The robot is built from its MJCF [`Model`] as rapier multibodies (reduced coordinates):
-//! one body per jointed MJCF body, with bodies without a joint welded to their parent. Serial
-//! chains are multibodies: each chain leaving a fixed link (an arm) hangs from a fixed anchor
-//! of its own, and where the tree branches below a moving link (a palm and its five fingers)
-//! each branch is a multibody hanging from that link by an impulse joint. Rapier's multibody
-//! cost grows as links × DoF², so this is several times faster than one 29-DoF tree per arm.
+//! one body per jointed MJCF body, with bodies without a joint welded to their parent. Each
+//! tree leaving a fixed link (an arm with its hand) is one multibody hanging from a fixed
+//! anchor of its own, with rapier's tree-sparse dynamics (mass matrix over ancestors, no-fill
+//! `LᵀDL` factorisation, explicit gyroscopic and Coriolis forces as MuJoCo's `implicitfast`).
 //!
-//! Every joint driven by a position actuator gets an implicit PD motor (force-based, so gains
-//! are in N·m/rad as in MJCF; `dampratio` becomes `kv = 2·dampratio·sqrt(kp·m)` with `m` the
-//! joint's apparent inertia, MuJoCo's `dof_invweight0`). A fixed-tendon actuator `Σ cᵢ qᵢ`
-//! drives each of its joints with the gains scaled by `cⱼ Σ cᵢ`, which equals the tendon's
-//! stiffness when the joints move together. Joint damping, armature and friction loss are the
-//! MJCF values on multibody joints; on a branch's impulse joint the damping joins its motor
-//! and the armature and friction loss are not modelled.
+//! Every joint driven by a position actuator is a PD servo made of an implicit joint spring
+//! and damper (`kp` towards the target, `kv` on the joint velocity, both in the mass matrix
+//! as MuJoCo's position actuators are, so the servos add no constraint rows). Gains are in
+//! N·m/rad as in MJCF; `dampratio` becomes `kv = 2·dampratio·sqrt(kp·m)` with `m` the joint's
+//! apparent inertia, MuJoCo's `dof_invweight0`. A fixed-tendon actuator `Σ cᵢ qᵢ` drives
+//! each of its joints with the gains scaled by `cⱼ Σ cᵢ`, which equals the tendon's stiffness
+//! when the joints move together. Joint damping, armature and friction loss are the MJCF
+//! values. Actuator force ranges are not modelled (the description has none).
 //!
 //! Collision filtering: robot geoms touch objects and the table; objects touch everything; the
 //! robot never touches itself. A robot contact takes the larger friction of the pair (MuJoCo's
@@ -29,14 +29,12 @@ use crate::world::{
 };
 use dexman_geom::Rigid;
 use nalgebra::{UnitQuaternion, Vector3};
-use rapier3d_f64::math::{Pose, Rotation, Vector};
+use rapier3d_f64::math::{Rotation, Vector};
 use rapier3d_f64::prelude::{
     CCDSolver, CoefficientCombineRule, ColliderBuilder, GenericJointBuilder, Group,
-    ImpulseJointHandle, InteractionGroups, InteractionTestMode, JointAxesMask, JointAxis,
-    MassProperties, MotorModel, MultibodyIndex, PhysicsPipeline, PhysicsWorld, RigidBodyBuilder,
-    RigidBodyHandle,
+    InteractionGroups, InteractionTestMode, JointAxesMask, JointAxis, MassProperties, MotorModel,
+    MultibodyIndex, PhysicsPipeline, PhysicsWorld, RigidBodyBuilder, RigidBodyHandle,
 };
-use std::sync::Arc;
 
 const ROBOT: Group = Group::GROUP_1;
 const OBJECT: Group = Group::GROUP_2;
@@ -69,35 +67,20 @@ pub struct RobotSpec<'a> {
     pub contact_sites: Vec<usize>,
 }
 
-/// Where a joint lives in rapier.
-#[derive(Debug, Clone, Copy)]
-enum Slot {
-    /// A multibody joint: the multibody (index into `SceneWorld::multibodies`) and the link.
-    Multibody { mb: usize, link: usize },
-    /// An impulse joint between links `parent` and `child` with these joint frames.
-    Impulse {
-        handle: ImpulseJointHandle,
-        parent: usize,
-        child: usize,
-        frame1: Rigid,
-        frame2: Rigid,
-    },
-}
-
+/// Where a joint lives in rapier, and how it is driven.
 #[derive(Debug, Clone, Copy)]
 struct JointSlot {
-    slot: Slot,
-    /// The joint's own link (rapier body index into `SceneWorld::links`).
+    /// The multibody (index into `SceneWorld::multibodies`) and the link in it.
+    mb: usize,
     link: usize,
     axis: JointAxis,
-    /// Index of the joint's value in the rapier joint coordinates.
+    /// Index of the joint's value in the rapier joint coordinates (the spatial axis).
     coord: usize,
-    /// `None` for a joint no position actuator drives.
+    /// `(kp, kv)`; `None` for a joint no position actuator drives.
     gains: Option<(f64, f64)>,
-    max_force: f64,
+    /// The actuator's force limit, N·m or N; `None` when it has none.
+    max_force: Option<f64>,
     range: (f64, f64),
-    /// Viscous damping an impulse joint adds to its motor (multibodies damp per DoF).
-    damping: f64,
 }
 
 /// A robot body as rapier sees it: a link and the offset of an MJCF body from it.
@@ -113,16 +96,8 @@ pub struct SceneWorld {
     substeps: usize,
     dt: f64,
     links: Vec<RigidBodyHandle>,
-    /// Each multibody, with its root link when that root is dynamic (a chain hanging from
-    /// an impulse joint), `None` when it hangs from a fixed anchor.
-    multibodies: Vec<(MultibodyIndex, Option<usize>)>,
-    /// Links that start a chain of their own by an impulse joint.
-    chain_roots: Vec<usize>,
-    /// The model, its base and the MJCF body each link starts at, to place links at a
-    /// configuration.
-    model: Option<Arc<Model>>,
-    base: Rigid,
-    link_body: Vec<usize>,
+    /// Each multibody; all hang from fixed anchors.
+    multibodies: Vec<MultibodyIndex>,
     joints: Vec<JointSlot>,
     sites: Vec<Attach>,
     contact_sites: Vec<Attach>,
@@ -178,10 +153,6 @@ impl SceneWorld {
             dt: o.dt,
             links: Vec::new(),
             multibodies: Vec::new(),
-            chain_roots: Vec::new(),
-            model: None,
-            base: Rigid::identity(),
-            link_body: Vec::new(),
             joints: Vec::new(),
             sites: Vec::new(),
             contact_sites: Vec::new(),
@@ -339,23 +310,10 @@ impl SceneWorld {
             }
             links.push(h);
         }
-        // Joints. Serial chains are multibodies; where the tree branches below a moving link
-        // (the palm and its five fingers) each branch hangs from it by an impulse joint and is
-        // a multibody of its own, and each chain leaving a fixed link gets a fixed anchor.
-        // Rapier's multibody costs grow with links × DoF², so five 4-DoF fingers and a 7-DoF
-        // arm cost a fraction of one 29-DoF tree.
-        let link_parent: Vec<Option<usize>> = link_bodies
-            .iter()
-            .map(|bodies| m.bodies[bodies[0]].parent.map(|p| attach[p].link))
-            .collect();
-        let mut branches = vec![0usize; link_bodies.len()];
-        for p in link_parent.iter().flatten() {
-            branches[*p] += 1;
-        }
+        // Joints: each tree leaving a fixed link (an arm and its hand) is one multibody with a
+        // fixed anchor of its own.
         let is_fixed = |l: usize| m.bodies[link_bodies[l][0]].joints.is_empty();
-        let mut slots: Vec<Option<JointSlot>> = vec![None; m.dof()];
-        let mut chain_roots = Vec::new();
-
+        let mut slots: Vec<Option<(usize, JointSlot)>> = vec![None; m.dof()];
         for (l, bodies) in link_bodies.iter().enumerate() {
             let b = bodies[0];
             let body = &m.bodies[b];
@@ -387,81 +345,50 @@ impl SceneWorld {
             if let Some((lo, hi)) = j.range {
                 jb = jb.limits(axis, [lo, hi]);
             }
-            let branch = !is_fixed(pa.link) && branches[pa.link] > 1;
-            let slot = if branch {
-                chain_roots.push(l);
-                let handle = world.impulse_joints.insert(
-                    links[pa.link],
-                    links[l],
-                    jb.motor_model(axis, MotorModel::ForceBased).build(),
-                    true,
-                );
-                Slot::Impulse {
-                    handle,
-                    parent: pa.link,
-                    child: l,
-                    frame1: in_parent,
-                    frame2: in_child,
-                }
-            } else {
-                let mut parent = links[pa.link];
-                if is_fixed(pa.link) {
-                    let pose = *world.bodies[parent].position();
-                    parent = world.insert_body(RigidBodyBuilder::fixed().pose(pose));
-                }
-                world
-                    .multibody_joints
-                    .insert(parent, links[l], jb.build(), true)
-                    .ok_or_else(|| model_error(format!("joint {}: rapier refused it", j.name)))?;
-                Slot::Multibody { mb: 0, link: l }
-            };
-            slots[ji] = Some(JointSlot {
-                slot,
-                link: l,
-                axis,
-                coord,
-                gains: None,
-                max_force: f64::INFINITY,
-                range,
-                damping: if branch { j.damping } else { 0.0 },
-            });
+            let mut parent = links[pa.link];
+            if is_fixed(pa.link) {
+                let pose = *world.bodies[parent].position();
+                parent = world.insert_body(RigidBodyBuilder::fixed().pose(pose));
+            }
+            world
+                .multibody_joints
+                .insert(parent, links[l], jb.build(), true)
+                .ok_or_else(|| model_error(format!("joint {}: rapier refused it", j.name)))?;
+            slots[ji] = Some((
+                l,
+                JointSlot {
+                    mb: 0,
+                    link: 0,
+                    axis,
+                    coord,
+                    gains: None,
+                    max_force: None,
+                    range,
+                },
+            ));
         }
-        let mut joints: Vec<JointSlot> = slots
-            .into_iter()
-            .map(|s| s.expect("every joint sits on its own link"))
-            .collect();
         // Multibody indices are final once every joint is in: resolve each joint's link.
-        let mut multibodies: Vec<(MultibodyIndex, Option<usize>)> = Vec::new();
-        for s in joints.iter_mut() {
-            let Slot::Multibody { mb, link } = &mut s.slot else {
-                continue;
-            };
+        let mut multibodies: Vec<MultibodyIndex> = Vec::new();
+        let mut joints = Vec::with_capacity(m.dof());
+        for slot in slots {
+            let (l, mut s) = slot.expect("every joint sits on its own link");
             let id = world
                 .multibody_joints
-                .rigid_body_link(links[*link])
+                .rigid_body_link(links[l])
                 .expect("a multibody link");
-            *mb = match multibodies.iter().position(|x| x.0 == id.multibody) {
-                Some(k) => k,
-                None => {
-                    let root = world
-                        .multibody_joints
-                        .get_multibody(id.multibody)
-                        .expect("exists")
-                        .root()
-                        .rigid_body_handle();
-                    let root = links
-                        .iter()
-                        .position(|&h| h == root)
-                        .filter(|&r| !is_fixed(r));
-                    multibodies.push((id.multibody, root));
+            s.mb = multibodies
+                .iter()
+                .position(|&x| x == id.multibody)
+                .unwrap_or_else(|| {
+                    multibodies.push(id.multibody);
                     multibodies.len() - 1
-                }
-            };
-            *link = id.id;
+                });
+            s.link = id.id;
+            joints.push(s);
         }
         // The per-DoF dynamics of the description, and each joint's apparent inertia.
         let mut invweight = vec![0.0; m.dof()];
-        for (i, &(id, _)) in multibodies.iter().enumerate() {
+        for (i, &id) in multibodies.iter().enumerate() {
             let mb = world
                 .multibody_joints
                 .get_multibody_mut(id)
@@ -469,61 +396,17 @@ impl SceneWorld {
             // Tree-sparse dynamics: gyroscopic and Coriolis forces explicit, as MuJoCo's
             // `implicitfast` integrator (the description's) treats them.
             mb.set_tree_sparse(true);
-            let mine: Vec<(usize, usize)> = joints
-                .iter()
-                .enumerate()
-                .filter_map(|(ji, s)| match s.slot {
-                    Slot::Multibody { mb, link } if mb == i => Some((ji, link)),
-                    _ => None,
-                })
-                .collect();
-            for &(ji, link) in &mine {
-                let aid = mb.link(link).expect("link").assembly_id();
+            for (ji, s) in joints.iter().enumerate().filter(|(_, s)| s.mb == i) {
+                let aid = mb.link(s.link).expect("link").assembly_id();
                 let jd = &m.joints[ji];
                 mb.damping_mut()[aid] = jd.damping;
                 mb.armature_mut()[aid] = jd.armature;
                 mb.frictions_mut()[aid] = jd.frictionloss;
             }
             let w = mb.dof_inverse_inertia(&world.bodies);
-            for &(ji, link) in &mine {
-                invweight[ji] = w[mb.link(link).expect("link").assembly_id()];
+            for (ji, s) in joints.iter().enumerate().filter(|(_, s)| s.mb == i) {
+                invweight[ji] = w[mb.link(s.link).expect("link").assembly_id()];
             }
-        }
-        // A branch joint's apparent inertia: its subtree turning about its axis.
-        for (ji, s) in joints.iter().enumerate() {
-            let Slot::Impulse { parent, frame1, .. } = s.slot else {
-                continue;
-            };
-            let f = from_pose(world.bodies[links[parent]].position()).compose(&frame1);
-            let (axis, anchor) = (f.r.column(0).into_owned(), f.t);
-            let mut inertia = m.joints[ji].armature;
-            for (l, &h) in links.iter().enumerate() {
-                let mut a = Some(l);
-                while let Some(x) = a.filter(|&x| x != s.link) {
-                    a = link_parent[x];
-                }
-                if a.is_none() {
-                    continue;
-                }
-                let rb = &world.bodies[h];
-                let mp = rb.mass_properties().local_mprops;
-                let pose = from_pose(rb.position());
-                let com =
-                    pose.r * Vector3::new(mp.local_com.x, mp.local_com.y, mp.local_com.z) + pose.t;
-                let frame = mp.principal_inertia_local_frame;
-                let frame = pose.r
-                    * UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
-                        frame.w, frame.x, frame.y, frame.z,
-                    ))
-                    .to_rotation_matrix()
-                    .into_inner();
-                let pi = mp.principal_inertia();
-                let local = frame.transpose() * axis;
-                inertia +=
-                    local[0].powi(2) * pi.x + local[1].powi(2) * pi.y + local[2].powi(2) * pi.z;
-                inertia += mp.mass() * (com - anchor).cross(&axis).norm_squared();
-            }
-            invweight[ji] = if inertia > 0.0 { 1.0 / inertia } else { 0.0 };
         }
         for a in &m.actuators {
             let sum: f64 = a.transmission.iter().map(|t| t.1).sum();
@@ -537,17 +420,32 @@ impl SceneWorld {
                 };
                 joints[ji].gains = Some((kp, kv));
                 if let Some((lo, hi)) = a.forcerange {
-                    joints[ji].max_force = lo.abs().max(hi.abs()) * c.abs();
+                    joints[ji].max_force = Some(lo.abs().max(hi.abs()) * c.abs());
                 }
+            }
+        }
+        // A servo without a force limit is an implicit spring-damper: its damping joins the
+        // joint's. One with a limit is a force-based motor row that clamps its force.
+        for s in &joints {
+            let mb = world
+                .multibody_joints
+                .get_multibody_mut(multibodies[s.mb])
+                .expect("exists");
+            let link = mb.link_mut(s.link).expect("link");
+            let aid = link.assembly_id();
+            match (s.gains, s.max_force) {
+                (Some((_, kv)), None) => mb.damping_mut()[aid] += kv,
+                (Some(_), Some(_)) => {
+                    link.joint
+                        .data
+                        .set_motor_model(s.axis, MotorModel::ForceBased);
+                }
+                (None, _) => {}
             }
         }
         self.links = links;
         self.joints = joints;
         self.multibodies = multibodies;
-        self.chain_roots = chain_roots;
-        self.model = Some(Arc::new(m.clone()));
-        self.base = r.base;
-        self.link_body = link_bodies.iter().map(|b| b[0]).collect();
         let site = |s: usize| {
             let site = &m.sites[s];
             let a = attach[site.body];
@@ -604,10 +502,6 @@ impl SceneWorld {
             dt: self.dt,
             links: self.links.clone(),
             multibodies: self.multibodies.clone(),
-            chain_roots: self.chain_roots.clone(),
-            model: self.model.clone(),
-            base: self.base,
-            link_body: self.link_body.clone(),
             joints: self.joints.clone(),
             sites: self.sites.clone(),
             contact_sites: self.contact_sites.clone(),
@@ -631,37 +525,25 @@ impl SceneWorld {
         }
         dexman_geom::types::check_finite("targets", targets)?;
         for (s, &t) in self.joints.iter().zip(targets) {
-            let (kp, kv) = s.gains.unwrap_or((0.0, 0.0));
-            if s.gains.is_none() && s.damping == 0.0 {
+            let Some((kp, kv)) = s.gains else {
                 continue;
-            }
-            let data = match s.slot {
-                Slot::Multibody { mb, link } => {
-                    let mb = self
-                        .world
-                        .multibody_joints
-                        .get_multibody_mut(self.multibodies[mb].0)
-                        .expect("exists");
-                    &mut mb.link_mut(link).expect("link").joint.data
-                }
-                Slot::Impulse { handle, .. } => {
-                    &mut self
-                        .world
-                        .impulse_joints
-                        .get_mut(handle, false)
-                        .expect("exists")
-                        .data
-                }
             };
-            data.set_motor_model(s.axis, MotorModel::ForceBased)
-                .set_motor(
-                    s.axis,
-                    t.clamp(s.range.0, s.range.1),
-                    0.0,
-                    kp,
-                    kv + s.damping,
-                )
-                .set_motor_max_force(s.axis, s.max_force);
+            let t = t.clamp(s.range.0, s.range.1);
+            let mb = self
+                .world
+                .multibody_joints
+                .get_multibody_mut(self.multibodies[s.mb])
+                .expect("exists");
+            let joint = &mut mb.link_mut(s.link).expect("link").joint;
+            match s.max_force {
+                None => joint.set_spring(s.coord, kp, t),
+                Some(f) => {
+                    joint
+                        .data
+                        .set_motor(s.axis, t, 0.0, kp, kv)
+                        .set_motor_max_force(s.axis, f);
+                }
+            }
         }
         Ok(())
     }
@@ -673,43 +555,16 @@ impl SceneWorld {
             return Err(invalid("q", format!("expected {n} joint values")));
         }
         dexman_geom::types::check_finite("q", q)?;
-        let Some(model) = self.model.clone() else {
-            return Ok(());
-        };
-        let frames = model.frames(q);
-        let link_pose = |l: usize| self.base.compose(&frames.bodies[self.link_body[l]]);
-        for &l in &self.chain_roots {
-            let b = &mut self.world.bodies[self.links[l]];
-            b.set_position(to_pose(&link_pose(l)), true);
-            b.set_linvel(Vector::ZERO, true);
-            b.set_angvel(Vector::ZERO, true);
-        }
-        for (i, &(id, root)) in self.multibodies.iter().enumerate() {
+        for (i, &id) in self.multibodies.iter().enumerate() {
             let mb = self
                 .world
                 .multibody_joints
                 .get_multibody_mut(id)
                 .expect("exists");
             let mut disp = vec![0.0; mb.ndofs()];
-            if let Some(r) = root {
-                // A dynamic root's free joint: coordinates 0–2 its position, its rotation kept
-                // apart; a displacement moves both.
-                let want = link_pose(r);
-                let joint = mb.root().joint();
-                let c = joint.coords();
-                let rot = joint.joint_rot();
-                let now = from_pose(&Pose::from_parts(Vector::new(c[0], c[1], c[2]), rot));
-                let turn = UnitQuaternion::from_matrix(&(want.r * now.r.transpose())).scaled_axis();
-                disp[..3].copy_from_slice((want.t - now.t).as_slice());
-                disp[3..6].copy_from_slice(turn.as_slice());
-            }
-            for (ji, s) in self.joints.iter().enumerate() {
-                if let Slot::Multibody { mb: k, link } = s.slot {
-                    if k == i {
-                        let l = mb.link(link).expect("link");
-                        disp[l.assembly_id()] = q[ji] - l.joint().coords()[s.coord];
-                    }
-                }
+            for (ji, s) in self.joints.iter().enumerate().filter(|(_, s)| s.mb == i) {
+                let l = mb.link(s.link).expect("link");
+                disp[l.assembly_id()] = q[ji] - l.joint().coords()[s.coord];
             }
             mb.apply_displacements(&disp);
             mb.generalized_velocity_mut().fill(0.0);
@@ -801,45 +656,13 @@ impl SceneWorld {
     }
 
     fn joint_state(&self, s: &JointSlot) -> (f64, f64) {
-        match s.slot {
-            Slot::Multibody { mb, link } => {
-                let mb = self
-                    .world
-                    .multibody_joints
-                    .get_multibody(self.multibodies[mb].0)
-                    .expect("exists");
-                let l = mb.link(link).expect("link");
-                (l.joint().coords()[s.coord], mb.joint_velocity(l)[0])
-            }
-            Slot::Impulse {
-                parent,
-                child,
-                frame1,
-                frame2,
-                ..
-            } => {
-                let (bp, bc) = (
-                    &self.world.bodies[self.links[parent]],
-                    &self.world.bodies[self.links[child]],
-                );
-                let f1 = from_pose(bp.position()).compose(&frame1);
-                let f2 = from_pose(bc.position()).compose(&frame2);
-                let axis = f1.r.column(0).into_owned();
-                let rel = f1.r.transpose() * f2.r;
-                let v = |w: Vector| Vector3::new(w.x, w.y, w.z);
-                match s.axis {
-                    JointAxis::LinX => {
-                        let p = Vector::new(f2.t[0], f2.t[1], f2.t[2]);
-                        let dv = v(bc.velocity_at_point(p)) - v(bp.velocity_at_point(p));
-                        ((f1.r.transpose() * (f2.t - f1.t))[0], dv.dot(&axis))
-                    }
-                    _ => (
-                        rel[(2, 1)].atan2(rel[(1, 1)]),
-                        (v(bc.angvel()) - v(bp.angvel())).dot(&axis),
-                    ),
-                }
-            }
-        }
+        let mb = self
+            .world
+            .multibody_joints
+            .get_multibody(self.multibodies[s.mb])
+            .expect("exists");
+        let l = mb.link(s.link).expect("link");
+        (l.joint().coords()[s.coord], mb.joint_velocity(l)[0])
     }
 
     /// World frames of the reported sites.
