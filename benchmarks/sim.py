@@ -2,7 +2,10 @@
 
 Same scene (written for MuJoCo by ``Scene.to_mjcf``, the robot gravity-compensated in both),
 same joint-target sequence, same number of worlds and threads, 30 Hz control with 4 physics
-steps of 1/120 s per control step. The targets open and close the right hand around a box
+steps of 1/120 s per control step. MuJoCo runs twice: like for like, with robot
+self-collision filtered out as ours does (robot geoms touch the table and objects only; the
+``ratio``), and with the scene as ``to_mjcf`` writes it, self-collision on
+(``ratio_mujoco_self_collision``). The targets open and close the right hand around a box
 under the palm while the arm sways, so fingers touch the box for part of every cycle. Ours
 is ``dexman.sim.VecEnv.step`` (state read back every control step); MuJoCo's is
 ``mujoco.rollout.rollout`` with one ``MjData`` per thread. A joint target becomes MuJoCo's
@@ -14,7 +17,12 @@ control through the description's actuators (a tendon actuator gets ``Σ coef·t
 from __future__ import annotations
 
 import os
+import re
+import shutil
+import signal
+import subprocess
 import tempfile
+import time
 
 import numpy as np
 import trimesh
@@ -93,12 +101,31 @@ def mujoco_controls(m, robot, actions):
     return ctrl
 
 
-def theirs(scene, robot, q0, actions, n, threads):
+def filter_self_collision(m) -> None:
+    """Robot geoms touch only non-robot geoms: robot ``contype 1, conaffinity 2``, the table and
+    objects ``3, 3`` (MuJoCo collides a pair when ``contype_a & conaffinity_b`` or the converse
+    is non-zero). Visual geoms (``0, 0``) stay visual."""
+    robot_root = m.body("robot_base").id
+    for g in range(m.ngeom):
+        if m.geom_contype[g] == 0 and m.geom_conaffinity[g] == 0:
+            continue
+        body = m.geom_bodyid[g]
+        while body != 0 and body != robot_root:
+            body = m.body_parentid[body]
+        if body == robot_root:
+            m.geom_contype[g], m.geom_conaffinity[g] = 1, 2
+        else:
+            m.geom_contype[g], m.geom_conaffinity[g] = 3, 3
+
+
+def theirs(scene, robot, q0, actions, n, threads, self_collision):
     import mujoco
     from mujoco import rollout
 
     with tempfile.TemporaryDirectory() as tmp:
         m = mujoco.MjModel.from_xml_path(str(scene.to_mjcf(os.path.join(tmp, "scene.xml"))))
+    if not self_collision:
+        filter_self_collision(m)
     m.opt.timestep = 1.0 / 120.0
     d = mujoco.MjData(m)
     d.qpos[: robot.dof] = q0
@@ -118,25 +145,85 @@ def theirs(scene, robot, q0, actions, n, threads):
     return run
 
 
+# Where our time goes, by the symbols perf samples in (first match wins).
+PROFILE_BINS = [
+    ("multibody_dynamics", r"multibody|TreeMass"),
+    ("collision_detection", r"narrow_phase|NarrowPhase|broad_phase|BroadPhase|parry|Bvh|contact_manifold|collision"),
+    ("constraint_solver", r"solver|[Cc]onstraint|island"),
+    ("dexman", r"dexman"),
+]  # fmt: skip
+
+
+def profile(fn) -> dict | None:
+    """Fractions of the samples of one ``fn()`` call in each of ``PROFILE_BINS``, the rest of
+    our extension (``other_native``: rapier's pipeline, nalgebra, the allocator) and the
+    rest of the process (``python``). ``None`` when ``perf`` is unavailable."""
+    if shutil.which("perf") is None:
+        return None
+    with tempfile.TemporaryDirectory() as tmp:
+        data = os.path.join(tmp, "perf.data")
+        rec = subprocess.Popen(
+            ["perf", "record", "-q", "-F", "999", "-p", str(os.getpid()), "-o", data],
+            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+        )  # fmt: skip
+        try:
+            time.sleep(0.5)  # perf attaches
+            fn()
+        finally:
+            rec.send_signal(signal.SIGINT)
+            rec.wait()
+        out = subprocess.run(
+            ["perf", "report", "-i", data, "--stdio", "--no-children", "-F", "overhead,dso,sym",
+             "-t", "|"],
+            capture_output=True, text=True, check=False,
+        ).stdout  # fmt: skip
+    bins = dict.fromkeys([b for b, _ in PROFILE_BINS] + ["other_native", "python"], 0.0)
+    for line in out.splitlines():
+        parts = line.split("|")
+        if line.startswith("#") or len(parts) < 3:
+            continue
+        try:
+            share = float(parts[0].strip().rstrip("%")) / 100.0
+        except ValueError:
+            continue
+        dso, sym = parts[1].strip(), parts[2]
+        name = next((b for b, pat in PROFILE_BINS if re.search(pat, sym)), None)
+        if name is None:
+            name = "other_native" if "_core" in dso else "python"
+        bins[name] += share
+    total = sum(bins.values())
+    return {k: v / total for k, v in bins.items()} if total > 0 else None
+
+
 def run(quick: bool) -> dict:
     robot = robot_mod.load("g1_shadow")
     n, steps, repeats = (8, 60, 2) if quick else (32, 150, 3)
     threads = get_num_threads()
     scene, q0, actions = scenario(robot, steps)
     _env, ours_run, rss, contact = ours(scene, robot, q0, actions, n)
-    t_ours, s = best_of(ours_run, repeats)
-    t_mj, _ = best_of(theirs(scene, robot, q0, actions, n, threads), repeats)
-    ours_rate, mj_rate = n * steps / t_ours, n * steps / t_mj
+    mj = theirs(scene, robot, q0, actions, n, threads, self_collision=False)
+    mj_self = theirs(scene, robot, q0, actions, n, threads, self_collision=True)
+    # Interleaved, so that load from other processes falls on all three alike.
+    t_ours = t_mj = t_mj_self = float("inf")
+    for _ in range(repeats):
+        t, s = best_of(ours_run, 1)
+        t_ours = min(t_ours, t)
+        t_mj = min(t_mj, best_of(mj, 1)[0])
+        t_mj_self = min(t_mj_self, best_of(mj_self, 1)[0])
+    ours_rate, mj_rate, mj_self_rate = n * steps / t_ours, n * steps / t_mj, n * steps / t_mj_self
     return {
         "control_steps_per_s": ours_rate,
         "mujoco_control_steps_per_s": mj_rate,
         "ratio": ours_rate / mj_rate,
+        "mujoco_self_collision_control_steps_per_s": mj_self_rate,
+        "ratio_mujoco_self_collision": ours_rate / mj_self_rate,
         "threads": threads,
         "num_envs": n,
         "control_steps": steps,
         "rss_mb_per_env": rss,
         "right_hand_contact_fraction": float(np.mean(contact)),
         "box_lifted_m": float(s.object_poses[:, 0, 2, 3].max() - BOX_AT[2]),
+        "profile": profile(ours_run),
     }
 
 

@@ -534,11 +534,12 @@ impl SceneWorld {
                 .multibody_joints
                 .get_multibody_mut(self.multibodies[s.mb])
                 .expect("exists");
-            let joint = &mut mb.link_mut(s.link).expect("link").joint;
             match s.max_force {
-                None => joint.set_spring(s.coord, kp, t),
+                None => mb.set_joint_spring(s.link, s.coord, kp, t),
                 Some(f) => {
-                    joint
+                    mb.link_mut(s.link)
+                        .expect("link")
+                        .joint
                         .data
                         .set_motor(s.axis, t, 0.0, kp, kv)
                         .set_motor_max_force(s.axis, f);

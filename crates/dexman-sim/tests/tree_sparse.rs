@@ -177,6 +177,25 @@ fn inverse_mass(w: &PhysicsWorld, id: MultibodyIndex) -> Vec<DVector<f64>> {
 }
 
 #[test]
+fn skipping_unchanged_kinematics_at_the_start_of_a_step_changes_nothing() {
+    for seed in 100..108 {
+        let (mut skip, id) = random_world(seed, true);
+        let (mut every, _) = random_world(seed, true);
+        for _ in 0..10 {
+            skip.step();
+            // A mutable access marks the kinematics stale: the next step recomputes them.
+            let mb = every
+                .multibody_joints
+                .get_multibody_mut(id)
+                .expect("exists");
+            let _ = mb.link_mut(0);
+            every.step();
+            assert_eq!(state(&skip, id), state(&every, id), "seed {seed}");
+        }
+    }
+}
+
+#[test]
 fn tree_sparse_dynamics_equal_the_dense_ones_on_random_trees() {
     let mut contacts = 0;
     for seed in 0..16 {
