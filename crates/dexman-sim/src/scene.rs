@@ -8,14 +8,17 @@
 //! anchor of its own, with rapier's tree-sparse dynamics (mass matrix over ancestors, no-fill
 //! `LᵀDL` factorisation, explicit gyroscopic and Coriolis forces as MuJoCo's `implicitfast`).
 //!
-//! Every joint driven by a position actuator is a PD servo made of an implicit joint spring
-//! and damper (`kp` towards the target, `kv` on the joint velocity, both in the mass matrix
-//! as MuJoCo's position actuators are, so the servos add no constraint rows). Gains are in
-//! N·m/rad as in MJCF; `dampratio` becomes `kv = 2·dampratio·sqrt(kp·m)` with `m` the joint's
-//! apparent inertia, MuJoCo's `dof_invweight0`. A fixed-tendon actuator `Σ cᵢ qᵢ` drives
-//! each of its joints with the gains scaled by `cⱼ Σ cᵢ`, which equals the tendon's stiffness
-//! when the joints move together. Joint damping, armature and friction loss are the MJCF
-//! values. Actuator force ranges are not modelled (the description has none).
+//! Every joint driven by a position actuator is a PD servo without a constraint row: a joint
+//! spring `kp` towards the target and a damper `kv` that joins the joint damping, which is
+//! implicit (in the mass matrix), as in MuJoCo's `implicitfast`. A damped servo's spring is
+//! implicit too (`dt²·kp` in the mass matrix: its step response then follows MuJoCo's); an
+//! undamped one's (the hand's, `kv = 0`) is an explicit force, which leaves the effective
+//! mass the finger contacts see as the fingers' own. Gains are in N·m/rad as in MJCF;
+//! `dampratio` becomes `kv = 2·dampratio·sqrt(kp·m)` with `m` the joint's apparent inertia,
+//! MuJoCo's `dof_invweight0`. A fixed-tendon actuator `Σ cᵢ qᵢ` drives each of its joints
+//! with the gains scaled by `cⱼ Σ cᵢ`, which equals the tendon's stiffness when the joints
+//! move together. Joint damping, armature and friction loss are the MJCF values. A servo with
+//! a force range is a force-based motor row instead, which clamps its force.
 //!
 //! Collision filtering: robot geoms touch objects and the table; objects touch everything; the
 //! robot never touches itself. A robot contact takes the larger friction of the pair (MuJoCo's
@@ -424,19 +427,24 @@ impl SceneWorld {
                 }
             }
         }
-        // A servo without a force limit is an implicit spring-damper: its damping joins the
-        // joint's. One with a limit is a force-based motor row that clamps its force.
+        // A servo without a force limit is a joint spring and an implicit damper (its `kv` joins
+        // the joint's damping), the spring explicit when undamped (see the module doc). One
+        // with a limit is a force-based motor row that clamps its force.
         for s in &joints {
             let mb = world
                 .multibody_joints
                 .get_multibody_mut(multibodies[s.mb])
                 .expect("exists");
-            let link = mb.link_mut(s.link).expect("link");
-            let aid = link.assembly_id();
+            let aid = mb.link(s.link).expect("link").assembly_id();
             match (s.gains, s.max_force) {
-                (Some((_, kv)), None) => mb.damping_mut()[aid] += kv,
+                (Some((_, kv)), None) => {
+                    mb.damping_mut()[aid] += kv;
+                    mb.set_joint_spring_explicit(s.link, s.coord, kv == 0.0);
+                }
                 (Some(_), Some(_)) => {
-                    link.joint
+                    mb.link_mut(s.link)
+                        .expect("link")
+                        .joint
                         .data
                         .set_motor_model(s.axis, MotorModel::ForceBased);
                 }

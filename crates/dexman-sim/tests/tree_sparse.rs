@@ -1,7 +1,7 @@
 //! The tree-sparse multibody dynamics of the vendored rapier (`Multibody::set_tree_sparse`)
 //! against its dense path with the same explicit gyroscopic forces, on random trees: the
-//! same `M⁻¹` and the same trajectories (joint limits, velocity motors, implicit springs and
-//! damping, armature, contacts with the ground) to 1e-9.
+//! same `M⁻¹` and the same trajectories (joint limits, velocity motors, implicit or explicit
+//! springs, implicit damping, armature, contacts with the ground) to 1e-9.
 
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
@@ -137,6 +137,7 @@ fn random_world(seed: u64, sparse: bool) -> (PhysicsWorld, MultibodyIndex) {
                         rng.random_range(0.0..20.0),
                         rng.random_range(-0.2..0.2),
                     );
+                    joint.set_spring_explicit(axis, rng.random_bool(0.5));
                 }
             }
         }
