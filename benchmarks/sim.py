@@ -148,7 +148,8 @@ def theirs(scene, robot, q0, actions, n, threads, self_collision):
 # Where our time goes, by the symbols perf samples in (first match wins).
 PROFILE_BINS = [
     ("multibody_dynamics", r"multibody|TreeMass"),
-    ("collision_detection", r"narrow_phase|NarrowPhase|broad_phase|BroadPhase|parry|Bvh|contact_manifold|collision"),
+    ("collision_detection",
+     r"narrow_phase|NarrowPhase|broad_phase|BroadPhase|parry|Bvh|contact_manifold|collision"),
     ("constraint_solver", r"solver|[Cc]onstraint|island"),
     ("dexman", r"dexman"),
 ]  # fmt: skip
