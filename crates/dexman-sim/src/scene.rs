@@ -776,6 +776,39 @@ mod tests {
     }
 
     #[test]
+    fn each_arm_and_hand_is_one_tree_sparse_multibody_without_servo_rows() {
+        let m = g1();
+        let w = SceneWorld::new(
+            Some(&robot(&m, vec![0.0; m.dof()])),
+            None,
+            &[],
+            &WorldOptions::default(),
+        )
+        .unwrap();
+        assert_eq!(w.multibodies.len(), 2);
+        assert_eq!(w.world.impulse_joints.iter().count(), 0);
+        for &id in &w.multibodies {
+            let mb = w.world.multibody_joints.get_multibody(id).unwrap();
+            assert!(mb.tree_sparse() && !mb.implicit_gyroscopic());
+            assert_eq!(mb.ndofs(), m.dof() / 2);
+            // No motor rows: every servo is a joint spring and damper.
+            assert!(mb.links().all(|l| l.joint().data.motor_axes.is_empty()));
+        }
+        let arm = m.joint_index("left_elbow_joint").unwrap();
+        let finger = m.joint_index("lh_FFJ3").unwrap();
+        let spring_is_explicit = |j: usize| {
+            let s = w.joints[j];
+            let mb = w.world.multibody_joints.get_multibody(w.multibodies[s.mb]);
+            mb.unwrap()
+                .link(s.link)
+                .unwrap()
+                .joint()
+                .spring_is_explicit(s.coord)
+        };
+        assert!(!spring_is_explicit(arm) && spring_is_explicit(finger));
+    }
+
+    #[test]
     fn a_pd_joint_tracks_a_step_target() {
         let m = g1();
         let q0 = vec![0.0; m.dof()];
