@@ -5,15 +5,22 @@ The task is a synthetic one-hand box lift built from the generator's ground trut
 perception), at the default training settings (64 worlds, horizon 32); ``train_wall_s`` is the
 wall time of the whole ``train`` call, set-up and first update included. The simulation
 backend is dexman's rapier VecEnv; there is no MuJoCo backend for the task to compare against.
-To compare two builds of the extension, run this script once with each, alternating, so that
-load from other processes falls on both alike (the README gives the figures).
+
+With ``DEXMAN_BASELINE`` set to a directory holding another build of the package (a copy of
+``python/dexman`` with that build's ``_core``), the script measures both, alternating twice
+(once with ``--quick``) so that load from other processes falls on both alike, and reports
+the baseline's figures under ``baseline`` and the ratio of the env-step rates as ``speedup``.
 
     python benchmarks/rl.py --quick --json
+    DEXMAN_BASELINE=/tmp/before python benchmarks/rl.py --json
 """
 
 from __future__ import annotations
 
 import json
+import os
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -29,6 +36,27 @@ from _common import main
 
 
 def run(quick: bool) -> dict:
+    baseline = os.environ.get("DEXMAN_BASELINE")
+    if not baseline:
+        return measure(quick)
+    cmd = [sys.executable, __file__, "--json"] + (["--quick"] if quick else [])
+    env = {**os.environ, "PYTHONPATH": baseline, "DEXMAN_BASELINE": ""}
+    ours, theirs = [], []
+    for _ in range(1 if quick else 2):
+        ours.append(measure(quick))
+        out = subprocess.run(cmd, env=env, capture_output=True, text=True, check=True).stdout
+        theirs.append(json.loads(out))
+
+    def mean(rows):
+        return {k: float(np.mean([r[k] for r in rows])) if isinstance(v, float) else v
+                for k, v in rows[0].items()}  # fmt: skip
+
+    res, base = mean(ours), mean(theirs)
+    return {**res, "baseline": base, "speedup": res["env_steps_per_s"] / base["env_steps_per_s"]}
+
+
+def measure(quick: bool) -> dict:
+    """One training run's figures (see the module docstring)."""
     updates, envs = (3, 32) if quick else (10, 64)
     with tempfile.TemporaryDirectory() as tmp:
         p = synthetic.generate(synthetic.SynthSpec(frames=60, image_size=(60, 80)), Path(tmp) / "d")
