@@ -155,7 +155,7 @@ def _write_episodes(writer, res: DemoResult, cfg: CurateConfig, present: set[int
     asset = f"assets/{res.demo}.obj"
     obj = trimesh.Trimesh(ev.vertices, ev.faces, process=False).export(file_type="obj")
     atomic_write(writer.root / asset, lambda p: p.write_bytes(obj.encode()))
-    joints = ev.info["joint_names"]
+    joints, cfg_hash = ev.info["joint_names"], cfg.hash()
     names = {k: joints for k in ("observation.state", "observation.velocity", "action")}
     names["reference.q"] = joints
     written = []
@@ -166,7 +166,7 @@ def _write_episodes(writer, res: DemoResult, cfg: CurateConfig, present: set[int
                 "success": em["success"], "E_t": em["E_t"], "E_r": em["E_r"],
                 "mask_iou": em.get("mask_iou"), "camera": ev.info["camera"],
                 "robot_base": ev.info["robot_base"], "table": ev.info["table"],
-                "config_hash": cfg.hash(), "seed": cfg.seed,
+                "config_hash": cfg_hash, "seed": cfg.seed,
                 "dexman_version": __version__}  # fmt: skip
         written.append(writer.add_episode(frames, ev.info["task"], meta, names))
     return written
@@ -191,7 +191,7 @@ def find_jobs(videos: Path, work: Path, cfg: CurateConfig) -> list[dict]:
 
 def _cached_metrics(work: Path) -> dict:
     try:
-        return json.loads((work / "evaluation" / "evaluation.json").read_text())["metrics"]
+        return json.loads((work / STAGES[-1].folder / "evaluation.json").read_text())["metrics"]
     except (OSError, ValueError, KeyError):
         return {}
 
