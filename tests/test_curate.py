@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from dexman import cli, curate, datasets, executors
+from dexman import cli, curate, datasets, executors, sources
 from dexman.sources import synthetic
 
 pytestmark = pytest.mark.slow
@@ -39,9 +39,13 @@ def demo_src(tmp_path_factory):
 
 
 def videos_with(tmp_path: Path, demo_src: Path, names=("rest",)) -> Path:
+    """Copies of the demo, one per name; each but a first ``rest`` carries a file of its own,
+    so that their contents (and so their identities) differ."""
     v = tmp_path / "videos"
     for n in names:
         shutil.copytree(demo_src, v / n)
+        if n != "rest":
+            (v / n / "take.txt").write_text(n)
     return v
 
 
@@ -86,7 +90,8 @@ def test_curate_writes_a_dataset_and_skips_it_on_a_rerun(tmp_path, demo_src, cap
     assert e["reference.human_keypoints"].shape == (L, 2, 9, 3)
     assert not e["reference.human_valid"][:, 0].any() and e["reference.human_valid"][:, 1].all()
     m = e["meta"]
-    assert m["demo"] == "rest" and m["success"] and m["config_hash"] == report["config_hash"]
+    assert m["demo"] == "rest" and m["success"] and m["config_hash"] == good["config_hash"]
+    assert Path(m["source"]).is_absolute() and m["demo_digest"] == good["digest"]
     assert 0.2 < m["mask_iou"] <= 1.0 and m["E_t"] < 0.03
     assert (out / m["object_mesh"]).exists() and m["dexman_version"]
     assert ds.tasks == ["grasp the box with the right hand"]
@@ -151,7 +156,7 @@ def test_a_full_disk_loses_nothing_finished(tmp_path, demo_src, monkeypatch):
     def full(*a, **k):
         raise OSError(errno.ENOSPC, "No space left on device")
 
-    monkeypatch.setattr(datasets.DatasetWriter, "add_episode", full)
+    monkeypatch.setattr(datasets.DatasetWriter, "add_episodes", full)
     report = curate.curate(videos, out, cfg, log=lambda m: None)
     assert "No space left on device" in report["rows"][0]["error"]
     assert report["processed"] == 0
@@ -272,35 +277,36 @@ def test_the_bundled_samples_regenerate_from_their_specs(tmp_path):
         assert np.count_nonzero(diff) <= 1e-3 * a.size, f
 
 
-def test_a_run_stopped_between_two_episodes_of_a_demo_completes_it(tmp_path, demo_src):
+def test_a_run_stopped_amid_a_demos_append_writes_it_whole_on_resume(tmp_path, demo_src):
     videos = videos_with(tmp_path, demo_src)
     out, cfg = tmp_path / "ds", curate.CurateConfig.from_dict(CONFIG)
-    real = datasets.DatasetWriter.add_episode
+    real = datasets._write_table
     calls = []
 
-    def stop_at_second(self, *a, **k):
+    def stop_at_second(*a, **k):  # after the demo's data file, before its episodes file
         calls.append(1)
         if len(calls) == 2:
             raise KeyboardInterrupt
-        return real(self, *a, **k)
+        return real(*a, **k)
 
     with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(datasets.DatasetWriter, "add_episode", stop_at_second)
+        mp.setattr(datasets, "_write_table", stop_at_second)
         with pytest.raises(KeyboardInterrupt):
             curate.curate(videos, out, cfg, log=lambda m: None)
-    assert len(datasets.load(out)) == 1
+    assert not (out / "meta" / "info.json").exists()  # nothing was committed
     report = curate.curate(videos, out, cfg, log=lambda m: None)
     ds = datasets.load(out)
     rollouts = [json.loads(e["meta"])["rollout"] for e in ds.episodes]
-    assert sorted(rollouts) == list(range(report["rows"][0]["episodes"] + 1))
+    assert rollouts == list(range(report["rows"][0]["episodes"]))
     assert len(ds) == round(report["rows"][0]["success_rate"] * CONFIG["rollouts"]) >= 2
+    assert datasets.check(out) == []
 
 
 def test_a_cached_stage_that_does_not_load_is_recomputed_with_what_follows(tmp_path, demo_src):
     videos = videos_with(tmp_path, demo_src)
     cfg, work = curate.CurateConfig.from_dict(CONFIG), tmp_path / "work"
     curate.curate(videos, tmp_path / "ds", cfg, work=work, log=lambda m: None)
-    wd = work / cfg.hash() / "rest"
+    wd = work / cfg.hash() / sources.demo_digest(videos / "rest")[:16]
     log = (wd / "run" / "log.jsonl").read_text()
     (wd / "reference" / "reference.npz").write_bytes(b"not an npz")
     lines: list[str] = []
@@ -323,3 +329,139 @@ def test_a_worker_killed_mid_message_reads_as_the_end_of_its_pipe():
     lines: list[str] = []
     assert executors._drain(recv, lines.append) is False
     assert lines == ["perceive done"]
+
+
+def test_demos_are_known_by_their_content(tmp_path, demo_src, capsys):
+    videos = videos_with(tmp_path, demo_src)
+    out, cfg = tmp_path / "ds", write_config(tmp_path)
+    assert run_cli("curate", "--videos", videos, "--out", out, "--config", cfg) == 0
+    n = len(datasets.load(out))
+    # A renamed copy is the same demo: recognised in the dataset, not processed again.
+    renamed = tmp_path / "renamed"
+    shutil.copytree(videos / "rest", renamed / "another_name")
+    capsys.readouterr()
+    assert run_cli("curate", "--videos", renamed, "--out", out, "--config", cfg) == 0
+    assert "another_name: already in the dataset, skipped" in capsys.readouterr().out
+    assert len(datasets.load(out)) == n
+    # Two copies in one run are processed once.
+    shutil.copytree(videos / "rest", renamed / "third_name")
+    report = curate.curate(renamed, tmp_path / "ds2", curate.CurateConfig.from_dict(CONFIG),
+                           work=out / ".work", log=lambda m: None)  # fmt: skip
+    notes = {r["demo"]: r["note"] for r in report["rows"]}
+    assert "the same content as another_name" in notes["third_name"]
+    # A changed demo under the old name is processed again, with a stage cache of its own.
+    with np.load(videos / "rest" / "hands.npz") as z:
+        kp, valid = z["keypoints"].copy(), z["valid"]
+    kp[..., 2] += 0.002
+    np.savez(videos / "rest" / "hands.npz", keypoints=kp, valid=valid)
+    report = curate.curate(videos, out, curate.CurateConfig.from_dict(CONFIG), log=lambda m: None)
+    row = report["rows"][0]
+    assert row["note"] is None and row["stage"] == "evaluate" and row["episodes"] >= 1
+    ds = datasets.load(out)
+    assert len(ds) == n + row["episodes"]
+    digests = {json.loads(e["meta"])["demo_digest"] for e in ds.episodes}
+    assert len(digests) == 2 and len(list((out / ".work" / report["config_hash"]).iterdir())) == 2
+
+
+def test_a_damaged_dataset_is_refused_before_any_work(tmp_path, demo_src, capsys):
+    videos = videos_with(tmp_path, demo_src)
+    out, cfg = tmp_path / "ds", write_config(tmp_path)
+    assert run_cli("curate", "--videos", videos, "--out", out, "--config", cfg) == 0
+    data = sorted((out / "data").rglob("*.parquet"))[0]
+    data.write_bytes(data.read_bytes()[:200])
+    more = videos_with(tmp_path / "more", demo_src, ("other",))
+    capsys.readouterr()
+    assert run_cli("curate", "--videos", more, "--out", out, "--config", cfg) == 2
+    err = capsys.readouterr().err
+    assert "damaged" in err and f"{data.relative_to(out)}: unreadable" in err
+    # Refused up front: the new demo's stage cache was never made.
+    assert (
+        not (out / ".work" / curate.CurateConfig.from_dict(CONFIG).hash())
+        .joinpath(sources.demo_digest(more / "other")[:16])
+        .exists()
+    )
+    assert run_cli("inspect", "--check", out) == 1
+    data.unlink()
+    assert run_cli("render", out, "--episode", "0", "--out", tmp_path / "x.mp4") == 2
+    assert "missing" in capsys.readouterr().err
+    (out / "meta" / "info.json").write_text("{")
+    assert run_cli("curate", "--videos", more, "--out", out, "--config", cfg) == 2
+    assert "info.json: truncated or not JSON" in capsys.readouterr().err
+    assert run_cli("inspect", out) == 2
+
+
+@pytest.fixture(scope="module")
+def four_cached_demos(tmp_path_factory, demo_src):
+    """Four distinct demos with every stage cached in one shared work dir, so that curate
+    runs on them only load and append."""
+    root = tmp_path_factory.mktemp("four")
+    names = ("d0", "d1", "d2", "d3")
+    videos = videos_with(root, demo_src, names)
+    cfg, work = curate.CurateConfig.from_dict(CONFIG), root / "work"
+    report = curate.curate(videos, root / "first", cfg, work=work, workers=2, log=lambda m: None)
+    assert report["processed"] == 4
+    evaluations = {}
+    for n in names:
+        d = sources.demo_digest(videos / n)
+        ev = curate.STAGES[-1].artifact.load(work / cfg.hash() / d[:16] / "evaluation")
+        evaluations[d] = ev
+    assert all(ev.episodes for ev in evaluations.values())
+    single = {}
+    for n in names:  # one folder of videos per demo, for one curate run each
+        single[n] = root / f"only_{n}"
+        shutil.copytree(videos / n, single[n] / n)
+    cfg_path = write_config(root)
+    return single, work, cfg_path, evaluations
+
+
+def _check_all_there(out: Path, evaluations: dict, digests: set) -> None:
+    assert datasets.check(out) == []
+    ds = datasets.load(out)
+    seen = {}
+    for k in range(len(ds)):
+        e = ds.episode(k)
+        d, r = e["meta"]["demo_digest"], e["meta"]["rollout"]
+        assert (d, r) not in seen
+        seen[(d, r)] = k
+        want = evaluations[d].episodes[r]
+        for name in ("action", "observation.state", "observation.object_pose"):
+            np.testing.assert_allclose(e[name], want[name].astype(np.float32), err_msg=name)
+    assert set(seen) == {(d, r) for d in digests for r in range(len(evaluations[d].episodes))}
+    report = json.loads((out / "report.json").read_text())
+    assert {r["digest"] for r in report["rows"]} == digests and len(report["runs"]) == len(digests)
+    assert all(r["error"] is None for r in report["rows"])
+
+
+@pytest.mark.parametrize("runs", [2, 4])
+def test_curate_runs_side_by_side_into_one_dataset(tmp_path, four_cached_demos, runs):
+    single, work, cfg, evaluations = four_cached_demos
+    names = sorted(single)[:runs]
+    for trial in range(10):
+        out = tmp_path / f"ds{trial}"
+        procs = [
+            _dexman("curate", "--videos", single[n], "--out", out, "--config", cfg,
+                    "--work", work, "--workers", "1")
+            for n in names
+        ]  # fmt: skip
+        for p in procs:
+            _, err = p.communicate(timeout=600)
+            assert p.returncode == 0, err
+        digests = {sources.demo_digest(single[n] / n) for n in names}
+        _check_all_there(out, evaluations, digests)
+
+
+def test_curate_runs_side_by_side_through_ray(tmp_path, four_cached_demos):
+    pytest.importorskip("ray")
+    single, work, cfg, evaluations = four_cached_demos
+    names = sorted(single)[:2]
+    for trial in range(10):
+        out = tmp_path / f"ds{trial}"
+        procs = [
+            _dexman("curate", "--videos", single[n], "--out", out, "--config", cfg,
+                    "--work", work, "--workers", "1", "--executor", "ray")
+            for n in names
+        ]  # fmt: skip
+        for p in procs:
+            _, err = p.communicate(timeout=600)
+            assert p.returncode == 0, err
+        _check_all_there(out, evaluations, {sources.demo_digest(single[n] / n) for n in names})

@@ -96,3 +96,136 @@ def test_bad_episodes_and_paths_fail_clearly(tmp_path):
         datasets.load(tmp_path / "nothing")
     with pytest.raises(datasets.DatasetError, match="fps"):
         datasets.DatasetWriter(tmp_path / "ds", 25)
+
+
+def _append_many(root: str, writer_id: int, n: int) -> None:
+    w = datasets.DatasetWriter(root, 30, max_file_mb=0.05)
+    for k in range(n):
+        e = episode(5 + (writer_id * 7 + k) % 11, 1000 * writer_id + k)
+        e["writer"] = np.full(len(e["action"]), writer_id, np.int64)
+        e["k"] = np.full(len(e["action"]), k, np.int64)
+        w.add_episodes([datasets.Episode(e, f"task {writer_id}", {"w": writer_id, "k": k})])
+
+
+@pytest.mark.parametrize("writers", [2, 4])
+def test_writers_side_by_side_lose_and_mix_nothing(tmp_path, writers):
+    import multiprocessing as mp
+
+    ctx = mp.get_context("spawn")
+    for trial in range(3):
+        root = tmp_path / f"ds{trial}"
+        procs = [ctx.Process(target=_append_many, args=(str(root), i, 6)) for i in range(writers)]
+        for p in procs:
+            p.start()
+        for p in procs:
+            p.join(120)
+            assert p.exitcode == 0
+        assert datasets.check(root) == []
+        ds = datasets.load(root)
+        assert len(ds) == 6 * writers
+        seen = set()
+        for k in range(len(ds)):
+            got = ds.episode(k)
+            w, j = got["meta"]["w"], got["meta"]["k"]
+            seen.add((w, j))
+            want = episode(5 + (w * 7 + j) % 11, 1000 * w + j)
+            assert (got["writer"] == w).all() and (got["k"] == j).all()
+            np.testing.assert_allclose(got["action"], want["action"].astype(np.float32))
+            assert ds.tasks[int(got["task_index"][0])] == f"task {w}"
+        assert seen == {(w, j) for w in range(writers) for j in range(6)}
+
+
+def test_an_append_key_is_written_once(tmp_path):
+    w = datasets.DatasetWriter(tmp_path / "ds", 30)
+    eps = [datasets.Episode(episode(4, s), "t") for s in range(3)]
+    assert w.add_episodes(eps, key="demo-a") == [0, 1, 2]
+    assert w.add_episodes(eps[:1], key="demo-b") == [3]
+    other = datasets.DatasetWriter(tmp_path / "ds", 30)  # another writer sees both keys
+    assert other.add_episodes(eps, key="demo-a") == [0, 1, 2]
+    assert other.keys() == {"demo-a": [0, 1, 2], "demo-b": [3]}
+    assert len(datasets.load(tmp_path / "ds")) == 4
+
+
+def test_appends_write_new_files_only(tmp_path):
+    """No append reads or rewrites an earlier episode's files: their bytes and times stay."""
+    root = tmp_path / "ds"
+    w = datasets.DatasetWriter(root, 30)
+    w.add_episode(episode(6, 0), "t")
+    before = {p: (p.stat().st_mtime_ns, p.read_bytes()) for p in root.rglob("*.parquet")}
+    before = {p: v for p, v in before.items() if "tasks" not in p.name}
+    for s in range(1, 4):
+        w.add_episode(episode(6, s), "t")
+    for p, v in before.items():
+        assert (p.stat().st_mtime_ns, p.read_bytes()) == v, p
+    assert len(list((root / "data").rglob("*.parquet"))) == 4
+
+
+def test_files_get_the_usual_permissions(tmp_path):
+    import os
+
+    old = os.umask(0o022)
+    try:
+        w = datasets.DatasetWriter(tmp_path / "ds", 30)
+        w.add_episode(episode(3, 0), "t")
+    finally:
+        os.umask(old)
+    modes = {p.name: p.stat().st_mode & 0o777 for p in (tmp_path / "ds").rglob("*") if p.is_file()}
+    assert modes and all(m == 0o644 for m in modes.values()), modes
+
+
+def _damaged(tmp_path, how: str):
+    root = tmp_path / how
+    w = datasets.DatasetWriter(root, 30)
+    for s in range(3):
+        w.add_episode(episode(5, s), "t")
+    info = root / "meta" / "info.json"
+    data = root / "data" / "chunk-000" / "file-001.parquet"
+    if how == "truncated info":
+        info.write_text(info.read_text()[:40])
+    elif how == "no features":
+        d = json.loads(info.read_text())
+        del d["features"]
+        info.write_text(json.dumps(d))
+    elif how == "truncated data":
+        data.write_bytes(data.read_bytes()[:100])
+    elif how == "missing data":
+        data.unlink()
+    elif how == "missing episodes file":
+        (root / "meta" / "episodes" / "chunk-000" / "file-002.parquet").unlink()
+    return root
+
+
+DAMAGE = {
+    "truncated info": "truncated or not JSON",
+    "no features": "lacks features",
+    "truncated data": "file-001.parquet: unreadable",
+    "missing data": "file-001.parquet: missing",
+    "missing episodes file": "2 episodes",
+}
+
+
+@pytest.mark.parametrize("how", sorted(DAMAGE))
+def test_the_check_names_the_damage(tmp_path, how, capsys):
+    from dexman import cli
+
+    root = _damaged(tmp_path, how)
+    problems = datasets.check(root)
+    assert problems and any(DAMAGE[how] in p for p in problems), problems
+    assert cli.main(["inspect", "--check", str(root)]) == 1
+    assert DAMAGE[how] in capsys.readouterr().err
+    if how in ("truncated info", "no features"):
+        # The writer reads only the metadata (so appends cost the same at any size); damage
+        # to it is an error naming the file, not a traceback. Curate runs the whole check.
+        with pytest.raises(datasets.DatasetError, match=DAMAGE[how]):
+            datasets.DatasetWriter(root, 30)
+
+
+def test_a_sound_dataset_checks_clean(tmp_path, capsys):
+    from dexman import cli
+
+    root = tmp_path / "ds"
+    w = datasets.DatasetWriter(root, 30, max_file_mb=0.01)
+    w.add_episodes([datasets.Episode(episode(20, s), "t") for s in range(5)])
+    assert len(list((root / "data").rglob("*.parquet"))) > 1  # one append, split by size
+    assert datasets.check(root) == []
+    assert cli.main(["inspect", "--check", str(root)]) == 0

@@ -157,7 +157,7 @@ def _curate(args) -> int:
         return 130
     print(
         f"{report['processed']} of {report['demos']} demos processed, {report['episodes']} "
-        f"episodes written -> {args.out} (report.json)"
+        f"episodes in the dataset from them -> {args.out} (reports/{report['run']}.json)"
     )
     if report["processed"] == 0:
         print("dexman curate: no demo could be processed", file=sys.stderr)
@@ -168,6 +168,13 @@ def _curate(args) -> int:
 def _inspect(args) -> int:
     from dexman import datasets
 
+    if args.check:
+        problems = datasets.check(args.dataset, deep=True)
+        if problems:
+            print(f"{args.dataset}: {len(problems)} problem(s)", file=sys.stderr)
+            for p in problems:
+                print(f"  {p}", file=sys.stderr)
+            return 1
     ds = datasets.load(args.dataset)
     info = ds.info
     print(
@@ -218,6 +225,11 @@ def main(argv: list[str] | None = None) -> int:
     c.set_defaults(run=_curate)
     i = sub.add_parser("inspect", help="what a skill dataset holds")
     i.add_argument("dataset")
+    i.add_argument(
+        "--check",
+        action="store_true",
+        help="check every file against the metadata first; exit 1 listing the problems",
+    )
     i.set_defaults(run=_inspect)
     r = sub.add_parser("render", help="draw an episode beside its demo, as an mp4")
     r.add_argument("dataset")

@@ -44,6 +44,8 @@ class DemoResult:
 
     demo: str
     source: str
+    digest: str = ""
+    """The SHA-256 of the demo's content (:func:`dexman.sources.demo_digest`)."""
     stage: str | None = None
     """The last stage finished."""
     error: str | None = None
@@ -52,6 +54,8 @@ class DemoResult:
     seconds: float = 0.0
     evaluation: Evaluation | None = None
     traceback: str | None = None
+    note: str | None = None
+    """Why the demo was not processed although nothing failed (e.g. already in the dataset)."""
 
 
 def _fault(name: str, stage: str) -> None:
@@ -80,12 +84,19 @@ def _cached(stage, work: Path):
 
 
 def process_demo(
-    path: str, name: str, work: str, config: dict, threads: int | None = None, say=print
+    path: str,
+    name: str,
+    work: str,
+    config: dict,
+    threads: int | None = None,
+    say=print,
+    digest: str = "",
 ) -> DemoResult:
     """Runs (or resumes from the cache in ``work``) every stage of the demo at ``path`` (a
     folder, video or mocap npz) named ``name``, with ``config`` (:meth:`CurateConfig.to_dict`)
     and ``threads`` Rust and torch threads (default: all cores); ``say`` gets one line per
-    stage. Errors of the demo or of a stage are caught and returned in ``DemoResult.error``."""
+    stage. Errors of the demo or of a stage (a full disk included) are caught and returned in
+    ``DemoResult.error``. ``digest`` is recorded in the result."""
     import torch
 
     from dexman import geom
@@ -96,10 +107,10 @@ def process_demo(
         torch.set_num_threads(threads)
     started = time.perf_counter()
     cfg, wd = CurateConfig.from_dict(config), Path(work)
-    wd.mkdir(parents=True, exist_ok=True)
-    out = DemoResult(name, str(path))
+    out = DemoResult(name, str(path), digest)
     stage_name, artifacts, stale = "load", {}, False
     try:
+        wd.mkdir(parents=True, exist_ok=True)
         demo = load_demo(path)
         for k, stage in enumerate(STAGES):
             stage_name, done, t0 = stage.name, wd / f"{stage.name}.done.json", time.perf_counter()
@@ -133,60 +144,56 @@ def process_demo(
     return out
 
 
-def _existing(writer) -> dict[tuple[str, str], set[int]]:
-    """Rollouts already in the dataset by ``(demo, config hash)``."""
-    out: dict[tuple[str, str], set[int]] = {}
-    for e in writer.episodes:
-        m = json.loads(e["meta"])
-        out.setdefault((m.get("demo"), m.get("config_hash")), set()).add(m.get("rollout"))
-    return out
+def demo_key(digest: str, cfg_hash: str) -> str:
+    """The dataset's key of a demo's episodes: its content digest and the config's hash."""
+    return f"{digest}:{cfg_hash}"
 
 
-def _write_episodes(writer, res: DemoResult, cfg: CurateConfig, present: set[int]) -> list[int]:
-    """Appends the demo's successful rollouts that are not ``present`` yet (a run killed
-    between two episodes of a demo leaves some); returns their episode indices."""
+def _write_episodes(writer, res: DemoResult, cfg: CurateConfig) -> list[int]:
+    """Appends the demo's successful rollouts in one commit (none of them if it fails);
+    returns their episode indices. A demo whose episodes are committed already (another run
+    wrote them) is not written twice: its indices come back."""
     import trimesh
 
     from dexman import __version__
+    from dexman.datasets import Episode
 
-    ev = res.evaluation
-    if all(k in present for k in range(len(ev.episodes))):
-        return []
-    asset = f"assets/{res.demo}.obj"
+    ev, cfg_hash = res.evaluation, cfg.hash()
+    asset = f"assets/{res.demo}-{res.digest[:12]}.obj"
     obj = trimesh.Trimesh(ev.vertices, ev.faces, process=False).export(file_type="obj")
     atomic_write(writer.root / asset, lambda p: p.write_bytes(obj.encode()))
-    joints, cfg_hash = ev.info["joint_names"], cfg.hash()
+    joints = ev.info["joint_names"]
     names = {k: joints for k in ("observation.state", "observation.velocity", "action")}
     names["reference.q"] = joints
-    written = []
+    episodes = []
     for k, (frames, em) in enumerate(zip(ev.episodes, ev.episode_meta, strict=True)):
-        if k in present:
-            continue
-        meta = {"demo": res.demo, "source": res.source, "rollout": k, "object_mesh": asset,
+        meta = {"demo": res.demo, "source": str(Path(res.source).resolve()),
+                "demo_digest": res.digest, "rollout": k, "object_mesh": asset,
                 "success": em["success"], "E_t": em["E_t"], "E_r": em["E_r"],
                 "mask_iou": em.get("mask_iou"), "camera": ev.info["camera"],
                 "robot_base": ev.info["robot_base"], "table": ev.info["table"],
                 "config_hash": cfg_hash, "seed": cfg.seed,
                 "dexman_version": __version__}  # fmt: skip
-        written.append(writer.add_episode(frames, ev.info["task"], meta, names))
-    return written
+        episodes.append(Episode(frames, ev.info["task"], meta))
+    return writer.add_episodes(episodes, names, key=demo_key(res.digest, cfg_hash))
 
 
 def find_jobs(videos: Path, work: Path, cfg: CurateConfig) -> list[dict]:
-    """One job per demo under ``videos``: its path, id, work dir and config."""
-    from dexman.sources import demo_id, find_demos
+    """One job per demo under ``videos``: its path, name, content digest, work dir (keyed by
+    the digest, so a renamed copy shares it and a changed demo gets a new one) and config."""
+    from dexman.sources import demo_digest, demo_id, find_demos
 
     demos = find_demos(videos)
     if not demos:
         raise DexmanError(
             f"{videos}: no demos found (folders with a video or frames/, videos, mocap .npz)"
         )
-    h = cfg.hash()
-    return [
-        {"path": str(d), "name": demo_id(d, videos), "work": str(work / h / demo_id(d, videos)),
-         "config": cfg.to_dict()}
-        for d in demos
-    ]  # fmt: skip
+    h, jobs = cfg.hash(), []
+    for d in demos:
+        digest = demo_digest(d)
+        jobs.append({"path": str(d), "name": demo_id(d, videos), "digest": digest,
+                     "work": str(work / h / digest[:16]), "config": cfg.to_dict()})  # fmt: skip
+    return jobs
 
 
 def _cached_metrics(work: Path) -> dict:
@@ -222,8 +229,8 @@ def curate(
     The report (also ``out/report.json``) has one row per demo (:func:`dexman.report.row`).
     ``report["processed"]`` counts the demos that got through every stage.
     """
+    from dexman import datasets
     from dexman import report as report_mod
-    from dexman.datasets import DatasetWriter, check_writable
 
     cfg = config or CurateConfig()
     if executor not in ("local", "ray"):
@@ -234,10 +241,18 @@ def curate(
     work = Path(work) if work is not None else out / ".work"
     cfg_hash = cfg.hash()
     jobs = find_jobs(videos, work, cfg)
-    check_writable(out)
-    writer = None
+    datasets.check_writable(out)
+    writer, committed = None, {}
     if (out / "meta" / "info.json").exists():
-        writer = DatasetWriter(out, fps=json.loads((out / "meta" / "info.json").read_text())["fps"])
+        # Refused before any demo's work: appending to a broken dataset would bury the damage.
+        problems = datasets.check(out, deep=False)
+        if problems:
+            raise DatasetError(
+                f"{out}: the dataset is damaged; nothing was appended "
+                f"(dexman inspect --check {out}):\n  " + "\n  ".join(problems)
+            )
+        writer = datasets.DatasetWriter(out, fps=datasets.load(out).info["fps"])
+        committed = writer.keys()
     try:
         work.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
@@ -245,22 +260,25 @@ def curate(
     if not resume:
         for j in jobs:
             shutil.rmtree(j["work"], ignore_errors=True)
-    done_before = _existing(writer) if writer else {}
     cores = os.cpu_count() or 1
-    n_workers = max(1, min(len(jobs), workers or max(1, cores // 2)))
-    threads = max(1, cores // n_workers)
     rows: list[dict] = []
     started = time.perf_counter()
-    todo = []
+    todo, first = [], {}
     for j in jobs:
-        present = done_before.get((j["name"], cfg_hash), set())
-        m = _cached_metrics(Path(j["work"]))
-        if resume and present and len(present) == m.get("episodes"):
-            res = DemoResult(j["name"], j["path"], stage=STAGES[-1].name)
-            rows.append(report_mod.row(res, m, len(present)))
-            log(f"{j['name']}: already in the dataset, skipped")
+        res = DemoResult(j["name"], j["path"], j["digest"])
+        present = committed.get(demo_key(j["digest"], cfg_hash))
+        if j["digest"] in first:
+            res.note = f"the same content as {first[j['digest']]}: processed once"
+        elif resume and present:
+            res.stage, res.note = STAGES[-1].name, "already in the dataset"
         else:
+            first[j["digest"]] = j["name"]
             todo.append(j)
+            continue
+        rows.append(report_mod.row(res, _cached_metrics(Path(j["work"])), len(present or ())))
+        log(f"{j['name']}: {res.note}, skipped")
+    n_workers = max(1, min(len(todo), workers or max(1, cores // 2)))
+    threads = max(1, cores // n_workers)
     bar = report_mod.progress(len(jobs), len(rows))
     emit = bar.write if bar is not None and not bar.disable else log
 
@@ -270,12 +288,12 @@ def curate(
         if res.error is None and res.evaluation is not None and res.evaluation.episodes:
             try:
                 if writer is None:
-                    writer = DatasetWriter(out, fps=res.evaluation.info["fps"],
-                                           robot_type=res.evaluation.info["robot"])  # fmt: skip
-                present = done_before.get((res.demo, cfg_hash), set())
-                written = _write_episodes(writer, res, cfg, present)
-            except (OSError, DexmanError) as exc:
-                res.error = f"writing the dataset: {exc}"
+                    info = res.evaluation.info
+                    writer = datasets.DatasetWriter(out, info["fps"], robot_type=info["robot"])
+                written = _write_episodes(writer, res, cfg)
+            except Exception as exc:  # a fault of the disk or the dataset ends this demo only
+                why = str(exc) if isinstance(exc, (OSError, DexmanError)) else repr(exc)
+                res.error = f"writing the dataset: {why}"
                 emit(f"{res.demo}: {res.error}")
         metrics = res.evaluation.metrics if res.evaluation is not None else {}
         rows.append(report_mod.row(res, metrics, len(written)))

@@ -2,24 +2,47 @@
 
 ::
 
-    meta/info.json                          codebase_version "v3.0", fps, features, totals
-    meta/tasks.parquet                      task (string) -> task_index
-    meta/episodes/chunk-000/file-000.parquet  one row per episode: length, where its frames
-                                            are, the task, and dexman's episode metadata
-    meta/stats.json                         per-feature mean/std/min/max/count
-    data/chunk-XXX/file-XXX.parquet         the frames of many episodes, capped by size
-    assets/                                 object meshes referred to by the episodes
+    meta/info.json                                  codebase_version "v3.0", fps, features,
+                                                    totals; written last by every append
+    meta/tasks.parquet                              task (string) -> task_index
+    meta/episodes/chunk-XXX/file-XXX.parquet        one row per episode: its length, where its
+                                                    frames are, its task, dexman's metadata
+    meta/stats.json                                 per-feature mean/std/min/max/count
+    data/chunk-XXX/file-XXX.parquet                 the frames of one or more episodes
+    assets/                                         object meshes referred to by the episodes
 
-Every file is written to a temporary name and renamed, and the metadata is rewritten after
-each episode, so a run killed at any moment leaves a valid dataset holding every episode that
-was finished; appending to an existing dataset keeps it valid.
+**Appends cost the same at any size.** An append writes new files only: the frames of its
+episodes go to new data files of at most ``data_files_size_in_mb`` each (an append of one
+episode writes one), their metadata rows to the episodes file of the same index, and then
+``stats.json`` and ``info.json``, whose sizes do not grow with the dataset. No earlier
+episode's data or metadata is read or rewritten.
+
+**A kill at any point loses no finished episode.** Every file is written to a temporary name
+and renamed; ``info.json`` is renamed last and is the commit: files past the one it names as
+the next (``dexman.next_file``) belong to an append that did not finish, and the next append
+removes them.
+
+**Concurrent writers cannot corrupt each other.** Each append holds an exclusive lock on the
+dataset (``fcntl.lockf`` on ``.dexman.lock``) while it writes, and waits for it at most
+``lock_timeout`` seconds. POSIX record locks work on local filesystems and on NFS (v4
+natively, v3 through the lock manager), and the kernel releases them when their process dies,
+so a writer killed with ``-9`` never leaves a stale lock behind. The alternative, shards per
+writer joined by a commit log, would still need an atomic commit on the log; the lock is that
+commit, and appends are short (milliseconds), so writers queue rather than contend.
 """
 
 from __future__ import annotations
 
+import errno
+import fcntl
 import json
 import os
-from dataclasses import dataclass
+import tempfile
+import threading
+import time
+from collections.abc import Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -29,12 +52,25 @@ from dexman._artifacts import atomic_write
 from dexman.errors import DatasetError, InvalidInputError
 from dexman.robot import DEFAULT_ROBOT
 
-__all__ = ["DatasetError", "DatasetWriter", "SkillDataset", "check_writable", "load"]
+__all__ = [
+    "DatasetError",
+    "DatasetWriter",
+    "Episode",
+    "SkillDataset",
+    "check",
+    "check_writable",
+    "load",
+]
 
 CODEBASE_VERSION = "v3.0"
 DATA_PATH = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
-EPISODES_PATH = "meta/episodes/chunk-000/file-000.parquet"
+EPISODES_PATH = "meta/episodes/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
 INDEX_COLUMNS = ("timestamp", "frame_index", "episode_index", "index", "task_index")
+LOCK_NAME = ".dexman.lock"
+KEY_COLUMN = "dexman/key"
+"""An episode metadata column: the key an append was given (e.g. a demo's digest and
+config), so that one append is never written twice."""
+REQUIRED_INFO = ("codebase_version", "fps", "features", "total_episodes", "total_frames")
 
 
 def _write_table(table, path: Path) -> None:
@@ -52,11 +88,133 @@ def check_writable(root: str | os.PathLike) -> None:
     root = Path(root)
     try:
         root.mkdir(parents=True, exist_ok=True)
-        probe = root / ".write_probe"
-        probe.write_text("")
-        probe.unlink()
+        # A name of its own: other writers may probe the same folder at the same time.
+        with tempfile.NamedTemporaryFile(dir=root, prefix=".write_probe", delete=True):
+            pass
     except OSError as exc:
         raise DatasetError(f"{root}: cannot write the dataset here ({exc})") from exc
+
+
+# A POSIX lock belongs to its process, so threads of one process also take this one.
+_THREAD_LOCKS: dict[str, threading.Lock] = {}
+_THREAD_LOCKS_GUARD = threading.Lock()
+
+
+@contextmanager
+def dataset_lock(root: str | os.PathLike, timeout: float = 600.0):
+    """Holds the exclusive lock of the dataset ``root`` (see the module docstring); raises
+    :class:`DatasetError` naming the lock file when it is not free within ``timeout`` s."""
+    path = Path(root) / LOCK_NAME
+    with _THREAD_LOCKS_GUARD:
+        local = _THREAD_LOCKS.setdefault(str(path.resolve()), threading.Lock())
+    deadline = time.monotonic() + timeout
+    if not local.acquire(timeout=max(timeout, 0.0)):
+        raise DatasetError(f"{path}: another writer in this process held the lock {timeout:g} s")
+    try:
+        try:
+            fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)
+        except OSError as exc:
+            raise DatasetError(f"{path}: cannot open the dataset's lock ({exc})") from exc
+        try:
+            wait = 0.01
+            while True:
+                try:
+                    fcntl.lockf(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                    break
+                except OSError as exc:
+                    if exc.errno not in (errno.EACCES, errno.EAGAIN):
+                        raise DatasetError(f"{path}: cannot lock the dataset ({exc})") from exc
+                if time.monotonic() > deadline:
+                    raise DatasetError(
+                        f"{path}: another writer has held the dataset's lock for more than "
+                        f"{timeout:g} s; is a run still appending to it?"
+                    )
+                time.sleep(wait)
+                wait = min(2 * wait, 0.5)
+            try:
+                yield
+            finally:
+                fcntl.lockf(fd, fcntl.LOCK_UN)
+        finally:
+            os.close(fd)
+    finally:
+        local.release()
+
+
+@dataclass
+class Episode:
+    """One episode to append.
+
+    Attributes:
+        frames: per-frame arrays ``(L, ...)`` by feature name (e.g. ``observation.state``,
+            ``action``), all of length ``L``. Float arrays are stored as float32.
+        task: the task string (one ``task_index`` per distinct string).
+        metadata: JSON-able episode metadata (demo, metrics, seed, ...).
+    """
+
+    frames: dict[str, np.ndarray]
+    task: str
+    metadata: dict[str, Any] = field(default_factory=dict)
+
+
+def _read_json(path: Path, what: str) -> Any:
+    try:
+        return json.loads(path.read_text())
+    except FileNotFoundError as exc:
+        raise DatasetError(f"{path}: missing ({what})") from exc
+    except OSError as exc:
+        raise DatasetError(f"{path}: unreadable ({exc})") from exc
+    except ValueError as exc:
+        raise DatasetError(f"{path}: truncated or not JSON ({exc})") from exc
+
+
+def _read_info(root: Path) -> dict:
+    path = root / "meta" / "info.json"
+    info = _read_json(path, "the dataset's info")
+    if not isinstance(info, dict):
+        raise DatasetError(f"{path}: not a JSON object")
+    version = info.get("codebase_version")
+    if version != CODEBASE_VERSION:
+        raise DatasetError(
+            f"{path}: codebase_version {version!r}; dexman reads and appends to "
+            f"{CODEBASE_VERSION!r} datasets only"
+        )
+    missing = [k for k in REQUIRED_INFO if k not in info]
+    if missing:
+        raise DatasetError(f"{path}: lacks {', '.join(missing)}")
+    if not isinstance(info["features"], dict):
+        raise DatasetError(f"{path}: features is not an object")
+    return info
+
+
+def _next_index(chunk: int, file: int, chunks_size: int) -> tuple[int, int]:
+    return (chunk + 1, 0) if file + 1 >= chunks_size else (chunk, file + 1)
+
+
+def _listed(root: Path, template: str) -> list[tuple[int, int]]:
+    """The ``(chunk, file)`` indices of the files matching a path template, in order."""
+    out = []
+    base = template.split("/chunk-")[0]
+    for p in (root / base).glob("chunk-*/file-*.parquet"):
+        try:
+            out.append((int(p.parent.name[6:]), int(p.stem[5:])))
+        except ValueError:
+            continue
+    return sorted(out)
+
+
+def _next_file(root: Path, info: dict) -> tuple[int, int]:
+    """The first ``(chunk, file)`` index no committed episode uses."""
+    got = info.get("dexman", {}).get("next_file")
+    if got is not None:
+        return int(got[0]), int(got[1])
+    # A dataset written without the marker (another writer, an earlier layout): after the
+    # highest file there is.
+    used = _listed(root, DATA_PATH) + _listed(root, EPISODES_PATH)
+    if not used:
+        return 0, 0
+    c, f = max(used)
+    return _next_index(c, f, int(info.get("chunks_size", 1000)))
 
 
 class DatasetWriter:
@@ -66,7 +224,12 @@ class DatasetWriter:
         root: the dataset folder.
         fps: frames per second of every episode.
         robot_type: recorded in ``info.json``.
-        max_file_mb: start a new data file once the current one is this large.
+        max_file_mb: the size at which an append starts a new data file.
+        chunks_size: files per ``chunk-XXX`` folder.
+        lock_timeout: seconds an append waits for another writer's lock.
+
+    Other processes may append to the same folder at the same time; each append sees what
+    they committed (see the module docstring).
     """
 
     def __init__(
@@ -77,29 +240,83 @@ class DatasetWriter:
         robot_type: str = DEFAULT_ROBOT,
         max_file_mb: float = 100.0,
         chunks_size: int = 1000,
+        lock_timeout: float = 600.0,
     ) -> None:
         self.root = Path(root)
         check_writable(self.root)
         self.fps, self.robot_type = float(fps), robot_type
         self.max_bytes, self.chunks_size = max_file_mb * 2**20, int(chunks_size)
-        info = self.root / "meta" / "info.json"
-        if info.exists():
-            self.info = json.loads(info.read_text())
-            if self.info.get("codebase_version") != CODEBASE_VERSION:
-                raise DatasetError(f"{info}: not a {CODEBASE_VERSION} dataset")
-            if abs(self.info["fps"] - self.fps) > 1e-9:
-                raise DatasetError(f"{info}: fps {self.info['fps']}, appending {self.fps}")
-            # info.json is written last: rows past its totals belong to an episode whose
-            # write was interrupted, and are dropped.
-            self.episodes = _read_rows(self.root / EPISODES_PATH)[: self.info["total_episodes"]]
-            self.tasks = {
-                r["task"]: r["task_index"] for r in _read_rows(self.root / "meta" / "tasks.parquet")
-            }
-            self.stats = json.loads((self.root / "meta" / "stats.json").read_text())
-        else:
-            self.info, self.episodes, self.tasks, self.stats = None, [], {}, {}
+        self.lock_timeout = float(lock_timeout)
+        self._keys: dict[str, list[int]] | None = None
+        self._keys_until = (0, 0)  # the episodes files read into _keys end before this one
+        self.info: dict | None = None
+        if (self.root / "meta" / "info.json").exists():
+            self._check_info(_read_info(self.root))
 
-    # ------------------------------------------------------------------ episodes
+    def _check_info(self, info: dict) -> None:
+        path = self.root / "meta" / "info.json"
+        if abs(float(info["fps"]) - self.fps) > 1e-9:
+            raise DatasetError(f"{path}: fps {info['fps']}, appending {self.fps}")
+        self.info = info
+        self.chunks_size = int(info.get("chunks_size", self.chunks_size))
+
+    # ------------------------------------------------------------------ reading state
+
+    def keys(self) -> dict[str, list[int]]:
+        """The keys given to earlier appends, each with its episode indices (as committed
+        when this writer last held the lock, or now if it never did)."""
+        with dataset_lock(self.root, self.lock_timeout):
+            self._refresh_keys(self._committed())
+        return dict(self._keys or {})
+
+    def _committed(self) -> tuple[int, int]:
+        """Reads ``info.json`` (held under the lock); returns the next free file index."""
+        if not (self.root / "meta" / "info.json").exists():
+            self.info = None
+            return 0, 0
+        self._check_info(_read_info(self.root))
+        return _next_file(self.root, self.info)
+
+    def _refresh_keys(self, until: tuple[int, int]) -> None:
+        """Reads the keys of the episodes files from where the last refresh ended up to
+        ``until``: the first time all of them, then only what other writers added."""
+        import pyarrow.parquet as pq
+
+        if self._keys is None:
+            self._keys, self._keys_until = {}, (0, 0)
+        total = self.info["total_episodes"] if self.info else 0
+        idx = self._keys_until
+        while idx < until:
+            path = self.root / EPISODES_PATH.format(chunk_index=idx[0], file_index=idx[1])
+            idx = _next_index(*idx, self.chunks_size)
+            if not path.exists():  # a data file whose episodes are listed elsewhere
+                continue
+            try:
+                names = pq.read_schema(path).names
+                cols = ["episode_index"] + ([KEY_COLUMN] if KEY_COLUMN in names else [])
+                rows = pq.read_table(path, columns=cols).to_pylist()
+            except (OSError, ValueError) as exc:
+                raise DatasetError(f"{path}: unreadable ({exc})") from exc
+            for r in rows:
+                if r.get(KEY_COLUMN) and r["episode_index"] < total:
+                    self._keys.setdefault(r[KEY_COLUMN], []).append(r["episode_index"])
+        self._keys_until = max(self._keys_until, until)
+
+    def _remove_uncommitted(self, nxt: tuple[int, int]) -> None:
+        """Removes the files an interrupted append left at and after ``nxt``."""
+        idx = nxt
+        while True:
+            paths = [
+                self.root / t.format(chunk_index=idx[0], file_index=idx[1])
+                for t in (DATA_PATH, EPISODES_PATH)
+            ]
+            if not any(p.exists() for p in paths):
+                return
+            for p in paths:
+                p.unlink(missing_ok=True)
+            idx = _next_index(*idx, self.chunks_size)
+
+    # ------------------------------------------------------------------ appending
 
     def add_episode(
         self,
@@ -108,150 +325,231 @@ class DatasetWriter:
         metadata: dict[str, Any] | None = None,
         names: dict[str, list[str]] | None = None,
     ) -> int:
-        """Appends one episode; returns its index.
+        """Appends one episode (see :class:`Episode`); returns its index. ``names`` gives,
+        per feature, the names of its last axis (e.g. joint names), recorded in
+        ``info.json`` as LeRobot does."""
+        return self.add_episodes([Episode(frames, task, metadata or {})], names)[0]
+
+    def add_episodes(
+        self,
+        episodes: Sequence[Episode],
+        names: dict[str, list[str]] | None = None,
+        key: str | None = None,
+    ) -> list[int]:
+        """Appends ``episodes`` as one commit: all of them are in the dataset afterwards, or
+        (after a kill or an error) none. Returns their episode indices.
 
         Args:
-            frames: per-frame arrays ``(L, ...)`` by feature name (e.g. ``observation.state``,
-                ``action``); all of length ``L``. Float arrays are stored as float32.
-            task: the task string (one ``task_index`` per distinct string).
-            metadata: JSON-able episode metadata (demo id, metrics, seed, ...).
-            names: per feature, the names of its last axis (e.g. joint names), recorded in
-                ``info.json`` as LeRobot does.
+            episodes: what to append; all with the same features (names, dtypes, shapes),
+                and the dataset's when it has episodes.
+            names: per feature, the names of its last axis.
+            key: when given, an append with this key that is already committed is not
+                written again: its episode indices are returned instead.
         """
-        import pyarrow as pa
-        import pyarrow.parquet as pq
+        if not episodes:
+            return []
+        prepared = [self._prepare(e) for e in episodes]
+        features = self._features(prepared[0][0], names or {})
+        for arrays, _ in prepared[1:]:
+            self._same_features(features, self._features(arrays, names or {}), "episodes")
+        with dataset_lock(self.root, self.lock_timeout):
+            nxt = self._committed()
+            self._remove_uncommitted(nxt)
+            if key is not None:
+                self._refresh_keys(nxt)
+                if key in self._keys:
+                    return list(self._keys[key])
+            if self.info is not None:
+                self._same_features(self.info["features"], features, "frames")
+            written = self._commit(prepared, features, nxt, key)
+            if key is not None:
+                self._keys[key] = written
+                self._keys_until = _next_file(self.root, self.info)
+            return written
 
-        if not frames:
+    @staticmethod
+    def _prepare(e: Episode) -> tuple[dict[str, np.ndarray], Episode]:
+        if not e.frames:
             raise InvalidInputError("frames: an episode needs at least one feature")
-        lengths = {k: len(v) for k, v in frames.items()}
+        lengths = {k: len(v) for k, v in e.frames.items()}
         L = next(iter(lengths.values()))
         if L == 0 or any(n != L for n in lengths.values()):
             raise InvalidInputError(
                 f"frames: all features need the same positive length, got {lengths}"
             )
         arrays = {}
-        for k, v in frames.items():
+        for k, v in e.frames.items():
+            if k in INDEX_COLUMNS:
+                raise InvalidInputError(f"frames[{k!r}]: the writer fills in {k}")
             a = np.asarray(v)
             if a.dtype.kind == "f":
                 a = a.astype(np.float32)
                 if not np.isfinite(a).all():
                     raise InvalidInputError(f"frames[{k!r}]: contains NaN or inf")
             arrays[k] = a
-        names = names or {}
-        features = {
+        try:
+            json.dumps(e.metadata)
+        except (TypeError, ValueError) as exc:
+            raise InvalidInputError(f"metadata: not JSON-able ({exc})") from exc
+        return arrays, e
+
+    @staticmethod
+    def _features(arrays: dict[str, np.ndarray], names: dict[str, list[str]]) -> dict:
+        return {
             k: {"dtype": str(a.dtype), "shape": list(a.shape[1:]) or [1], "names": names.get(k)}
             for k, a in arrays.items()
         }
-        if self.info is not None:
-            known = {k: v for k, v in self.info["features"].items() if k not in INDEX_COLUMNS}
-            if {k: (v["dtype"], v["shape"]) for k, v in known.items()} != {
-                k: (v["dtype"], v["shape"]) for k, v in features.items()
-            }:
-                raise InvalidInputError(
-                    f"frames: features {sorted(features)} do not match the "
-                    f"dataset's {sorted(known)}"
-                )
-        ep = len(self.episodes)
-        start = sum(e["length"] for e in self.episodes)
-        task_index = self.tasks.setdefault(task, len(self.tasks))
-        cols = {k: _column(a) for k, a in arrays.items()}
-        cols["timestamp"] = pa.array(np.arange(L, dtype=np.float32) / self.fps)
-        cols["frame_index"] = pa.array(np.arange(L, dtype=np.int64))
-        cols["episode_index"] = pa.array(np.full(L, ep, np.int64))
-        cols["index"] = pa.array(np.arange(start, start + L, dtype=np.int64))
-        cols["task_index"] = pa.array(np.full(L, task_index, np.int64))
-        table = pa.table(cols)
-        chunk, file = self._target_file()
-        path = self.root / DATA_PATH.format(chunk_index=chunk, file_index=file)
-        if path.exists():
-            old = pq.read_table(path)
-            keep = np.asarray(old["episode_index"]) < ep  # drop an interrupted episode's rows
-            table = pa.concat_tables([old.filter(pa.array(keep)), table])
-        _write_table(table, path)
-        row = {
-            "episode_index": ep,
-            "tasks": [task],
-            "length": L,
-            "data/chunk_index": chunk,
-            "data/file_index": file,
-            "dataset_from_index": start,
-            "dataset_to_index": start + L,
-            "meta": json.dumps(metadata or {}),
-        }
-        self.episodes.append(row)
-        self._update_stats(arrays)
-        features |= {
+
+    @staticmethod
+    def _same_features(known: dict, new: dict, what: str) -> None:
+        def sig(f: dict) -> dict:
+            return {
+                k: (v["dtype"], list(v["shape"])) for k, v in f.items() if k not in INDEX_COLUMNS
+            }
+
+        if sig(known) != sig(new):
+            raise InvalidInputError(
+                f"{what}: features {sorted(sig(new))} do not match the dataset's "
+                f"{sorted(sig(known))}"
+            )
+
+    def _commit(self, prepared, features: dict, nxt: tuple[int, int], key: str | None):
+        """Writes the episodes' files from file index ``nxt`` on; ``info.json`` last."""
+        import pyarrow as pa
+
+        info = self.info or {}
+        ep0, start = int(info.get("total_episodes", 0)), int(info.get("total_frames", 0))
+        tasks = self._tasks() if info else {}
+        n_tasks = len(tasks)
+        stats = _read_json(self.root / "meta" / "stats.json", "stats") if info else {}
+        groups: list[list] = [[]]
+        size = 0
+        for arrays, e in prepared:
+            nbytes = sum(a.nbytes for a in arrays.values())
+            if groups[-1] and size + nbytes > self.max_bytes:
+                groups.append([])
+                size = 0
+            groups[-1].append((arrays, e))
+            size += nbytes
+        written, idx = [], nxt
+        for group in groups:
+            tables, rows = [], []
+            for arrays, e in group:
+                ep, L = ep0 + len(written), len(next(iter(arrays.values())))
+                task_index = tasks.setdefault(e.task, len(tasks))
+                cols = {k: _column(a) for k, a in arrays.items()}
+                cols["timestamp"] = pa.array(np.arange(L, dtype=np.float32) / self.fps)
+                cols["frame_index"] = pa.array(np.arange(L, dtype=np.int64))
+                cols["episode_index"] = pa.array(np.full(L, ep, np.int64))
+                cols["index"] = pa.array(np.arange(start, start + L, dtype=np.int64))
+                cols["task_index"] = pa.array(np.full(L, task_index, np.int64))
+                tables.append(pa.table(cols))
+                rows.append({
+                    "episode_index": ep,
+                    "tasks": [e.task],
+                    "length": L,
+                    "data/chunk_index": idx[0],
+                    "data/file_index": idx[1],
+                    "dataset_from_index": start,
+                    "dataset_to_index": start + L,
+                    "from_timestamp": 0.0,
+                    "to_timestamp": L / self.fps,
+                    "meta/episodes/chunk_index": idx[0],
+                    "meta/episodes/file_index": idx[1],
+                    KEY_COLUMN: key,
+                    "meta": json.dumps(e.metadata),
+                })  # fmt: skip
+                _update_stats(stats, arrays)
+                written.append(ep)
+                start += L
+            fmt = {"chunk_index": idx[0], "file_index": idx[1]}
+            _write_table(pa.concat_tables(tables), self.root / DATA_PATH.format(**fmt))
+            _write_table(_episodes_table(rows), self.root / EPISODES_PATH.format(**fmt))
+            idx = _next_index(*idx, self.chunks_size)
+        if len(tasks) != n_tasks or not info:
+            order = sorted(tasks.items(), key=lambda t: t[1])
+            _write_table(
+                pa.table({"task": [t for t, _ in order], "task_index": [i for _, i in order]}),
+                self.root / "meta" / "tasks.parquet",
+            )
+        _write_json(stats, self.root / "meta" / "stats.json")
+        features = {
+            **features,
             "timestamp": {"dtype": "float32", "shape": [1], "names": None},
             **{k: {"dtype": "int64", "shape": [1], "names": None} for k in INDEX_COLUMNS[1:]},
         }
-        self._write_meta(features)
-        return ep
-
-    def _target_file(self) -> tuple[int, int]:
-        if not self.episodes:
-            return 0, 0
-        last = self.episodes[-1]
-        chunk, file = last["data/chunk_index"], last["data/file_index"]
-        path = self.root / DATA_PATH.format(chunk_index=chunk, file_index=file)
-        if path.exists() and path.stat().st_size >= self.max_bytes:
-            file += 1
-            if file >= self.chunks_size:
-                chunk, file = chunk + 1, 0
-        return chunk, file
-
-    def _update_stats(self, arrays: dict[str, np.ndarray]) -> None:
-        for k, a in arrays.items():
-            if a.dtype.kind not in "fiub":
-                continue
-            x = a.reshape(len(a), -1).astype(np.float64)
-            s = self.stats.get(k)
-            n, m, sq = len(x), x.mean(0), (x**2).mean(0)
-            if s is None:
-                s = {"count": [0], "mean": m * 0, "sq": m * 0, "min": x.min(0), "max": x.max(0)}
-            else:
-                s = {
-                    "count": s["count"],
-                    "mean": np.array(s["mean"]),
-                    "sq": np.array(s["sq"]),
-                    "min": np.minimum(np.array(s["min"]), x.min(0)),
-                    "max": np.maximum(np.array(s["max"]), x.max(0)),
-                }
-            c0 = s["count"][0]
-            tot = c0 + n
-            s["mean"] = (s["mean"] * c0 + m * n) / tot
-            s["sq"] = (s["sq"] * c0 + sq * n) / tot
-            s["count"] = [tot]
-            self.stats[k] = {key: (np.asarray(v).tolist()) for key, v in s.items()}
-            self.stats[k]["std"] = np.sqrt(np.maximum(s["sq"] - s["mean"] ** 2, 0)).tolist()
-
-    def _write_meta(self, features: dict) -> None:
-        import pyarrow as pa
-
-        total = sum(e["length"] for e in self.episodes)
+        total = ep0 + len(written)
+        self._task_cache = dict(tasks)
         self.info = {
             "codebase_version": CODEBASE_VERSION,
-            "robot_type": self.robot_type,
+            "robot_type": info.get("robot_type", self.robot_type),
             "fps": self.fps,
-            "total_episodes": len(self.episodes),
-            "total_frames": total,
-            "total_tasks": len(self.tasks),
+            "total_episodes": total,
+            "total_frames": start,
+            "total_tasks": len(tasks),
             "chunks_size": self.chunks_size,
             "data_files_size_in_mb": self.max_bytes / 2**20,
+            "video_files_size_in_mb": info.get("video_files_size_in_mb", 200.0),
             "data_path": DATA_PATH,
-            "video_path": None,
-            "splits": {"train": f"0:{len(self.episodes)}"},
+            "video_path": info.get("video_path"),
+            "splits": {"train": f"0:{total}"},
             "features": features,
+            "dexman": {"next_file": list(idx)},
         }
-        cols = {k: [e[k] for e in self.episodes] for k in self.episodes[0]}
-        _write_table(pa.table(cols), self.root / EPISODES_PATH)
-        tasks = sorted(self.tasks.items(), key=lambda t: t[1])
-        _write_table(
-            pa.table({"task": [t for t, _ in tasks], "task_index": [i for _, i in tasks]}),
-            self.root / "meta" / "tasks.parquet",
-        )
-        _write_json(self.stats, self.root / "meta" / "stats.json")
-        # info.json last: a reader that finds it finds the rest consistent.
+        # info.json last: the commit. A reader that finds it finds the rest consistent.
         _write_json(self.info, self.root / "meta" / "info.json")
+        return written
+
+    def _tasks(self) -> dict[str, int]:
+        """The dataset's tasks; reread only when another writer added one."""
+        cached = getattr(self, "_task_cache", None)
+        if cached is None or len(cached) != self.info.get("total_tasks"):
+            path = self.root / "meta" / "tasks.parquet"
+            cached = {r["task"]: r["task_index"] for r in _read_rows(path)}
+        self._task_cache = cached
+        return dict(cached)
+
+
+def _episodes_table(rows: list[dict]):
+    import pyarrow as pa
+
+    schema = pa.schema([
+        ("episode_index", pa.int64()), ("tasks", pa.list_(pa.string())), ("length", pa.int64()),
+        ("data/chunk_index", pa.int64()), ("data/file_index", pa.int64()),
+        ("dataset_from_index", pa.int64()), ("dataset_to_index", pa.int64()),
+        ("from_timestamp", pa.float64()), ("to_timestamp", pa.float64()),
+        ("meta/episodes/chunk_index", pa.int64()), ("meta/episodes/file_index", pa.int64()),
+        (KEY_COLUMN, pa.string()), ("meta", pa.string()),
+    ])  # fmt: skip
+    return pa.Table.from_pylist(rows, schema=schema)
+
+
+def _update_stats(stats: dict, arrays: dict[str, np.ndarray]) -> None:
+    """Merges the frames' mean, mean of squares, min and max into ``stats`` (in place)."""
+    for k, a in arrays.items():
+        if a.dtype.kind not in "fiub":
+            continue
+        x = a.reshape(len(a), -1).astype(np.float64)
+        n, m, sq = len(x), x.mean(0), (x**2).mean(0)
+        s = stats.get(k)
+        if s is None:
+            c0, mean, sq0, lo, hi = 0, m * 0, m * 0, x.min(0), x.max(0)
+        else:
+            c0, mean = s["count"][0], np.ravel(s["mean"])
+            # Stats written by another tool may lack the mean of squares: from the std.
+            sq0 = np.ravel(s["sq"]) if "sq" in s else np.ravel(s["std"]) ** 2 + mean**2
+            lo = np.minimum(np.ravel(s["min"]), x.min(0))
+            hi = np.maximum(np.ravel(s["max"]), x.max(0))
+        tot = c0 + n
+        mean, sq0 = (mean * c0 + m * n) / tot, (sq0 * c0 + sq * n) / tot
+        stats[k] = {
+            "count": [tot],
+            "mean": mean.tolist(),
+            "sq": sq0.tolist(),
+            "min": np.asarray(lo).tolist(),
+            "max": np.asarray(hi).tolist(),
+            "std": np.sqrt(np.maximum(sq0 - mean**2, 0)).tolist(),
+        }
 
 
 def _column(a: np.ndarray):
@@ -278,8 +576,31 @@ def _read_rows(path: Path) -> list[dict]:
 
     try:
         return pq.read_table(path).to_pylist()
+    except FileNotFoundError as exc:
+        raise DatasetError(f"{path}: missing") from exc
     except (OSError, ValueError) as exc:
         raise DatasetError(f"{path}: unreadable ({exc})") from exc
+
+
+def _read_episodes(root: Path, info: dict) -> list[dict]:
+    """The committed episodes' metadata rows, in order."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    nxt = _next_file(root, info)
+    tables = []
+    for idx in _listed(root, EPISODES_PATH):
+        if idx < nxt:
+            path = root / EPISODES_PATH.format(chunk_index=idx[0], file_index=idx[1])
+            try:
+                tables.append(pq.read_table(path))
+            except (OSError, ValueError) as exc:
+                raise DatasetError(f"{path}: unreadable ({exc})") from exc
+    if not tables:
+        return []
+    rows = pa.concat_tables(tables, promote_options="default").to_pylist()
+    rows = [r for r in rows if r["episode_index"] < info["total_episodes"]]
+    return sorted(rows, key=lambda r: r["episode_index"])
 
 
 @dataclass
@@ -294,27 +615,34 @@ class SkillDataset:
     def __len__(self) -> int:
         return len(self.episodes)
 
+    def data_files(self) -> list[Path]:
+        """The data files of the committed episodes, in order."""
+        idx = sorted({(e["data/chunk_index"], e["data/file_index"]) for e in self.episodes})
+        return [self.root / self.info["data_path"].format(chunk_index=c, file_index=f)
+                for c, f in idx]  # fmt: skip
+
     def to_arrow(self):
         """All frames as one Arrow table."""
         import pyarrow as pa
-        import pyarrow.parquet as pq
 
-        files = sorted((self.root / "data").glob("chunk-*/file-*.parquet"))
-        t = pa.concat_tables([pq.read_table(f) for f in files])
+        t = pa.concat_tables([_read_data(f) for f in self.data_files()])
         return t.filter(pa.array(np.asarray(t["index"]) < self.info["total_frames"]))
 
     def episode(self, k: int) -> dict[str, np.ndarray]:
         """Episode ``k``'s frames as numpy arrays ``(L, ...)`` by feature, plus ``"meta"``."""
-        import pyarrow.parquet as pq
-
         if not 0 <= k < len(self.episodes):
             raise InvalidInputError(f"episode: {k} not in [0, {len(self.episodes)})")
         e = self.episodes[k]
         path = self.root / self.info["data_path"].format(
             chunk_index=e["data/chunk_index"], file_index=e["data/file_index"]
         )
-        t = pq.read_table(path)
-        mask = np.asarray(t["episode_index"]) == k
+        t = _read_data(path)
+        mask = np.asarray(t["episode_index"]) == e["episode_index"]
+        if mask.sum() != e["length"]:
+            raise DatasetError(
+                f"{path}: holds {mask.sum()} frames of episode {k}, its metadata says "
+                f"{e['length']} (dexman inspect --check lists what else is wrong)"
+            )
         out: dict[str, Any] = {
             name: _numpy(t[name], feat["shape"])[mask]
             for name, feat in self.info["features"].items()
@@ -340,23 +668,129 @@ class SkillDataset:
         return _Frames()
 
 
+def _read_data(path: Path):
+    import pyarrow.parquet as pq
+
+    try:
+        return pq.read_table(path)
+    except FileNotFoundError as exc:
+        raise DatasetError(f"{path}: missing (dexman inspect --check lists the damage)") from exc
+    except (OSError, ValueError) as exc:
+        raise DatasetError(f"{path}: unreadable ({exc})") from exc
+
+
 def load(path: str | os.PathLike) -> SkillDataset:
     """Opens a dataset folder written by :class:`DatasetWriter` (or any LeRobot v3.0 dataset
-    with the same metadata files)."""
+    with the same metadata files). Raises :class:`DatasetError` naming the file that is
+    missing or unreadable."""
     root = Path(path)
-    info_path = root / "meta" / "info.json"
-    try:
-        info = json.loads(info_path.read_text())
-    except (OSError, ValueError) as exc:
-        raise DatasetError(f"{root}: not a dataset (meta/info.json: {exc})") from exc
-    if info.get("codebase_version") != CODEBASE_VERSION:
-        raise DatasetError(
-            f"{info_path}: codebase_version {info.get('codebase_version')!r}, "
-            f"expected {CODEBASE_VERSION!r}"
-        )
-    episodes = _read_rows(root / EPISODES_PATH)[: info["total_episodes"]]
+    if not (root / "meta" / "info.json").exists():
+        raise DatasetError(f"{root}: not a dataset (no meta/info.json)")
+    info = _read_info(root)
+    episodes = _read_episodes(root, info)
     tasks = [
         r["task"]
         for r in sorted(_read_rows(root / "meta" / "tasks.parquet"), key=lambda r: r["task_index"])
     ]
     return SkillDataset(root, info, episodes, tasks)
+
+
+def check(path: str | os.PathLike, deep: bool = True) -> list[str]:
+    """Checks a dataset against itself; returns the problems found (empty when it is sound).
+
+    Checked: ``info.json`` (readable, v3.0, features and totals), the tasks and every
+    episodes file (readable; episode indices 0..N-1; frame ranges contiguous and summing to
+    ``total_frames``; tasks known), every data file (present; a readable footer; its row
+    count and columns as its episodes and the features say), assets the episodes name, and
+    files an interrupted append left. With ``deep``, every data file is also read whole and
+    its ``index``, ``episode_index`` and ``frame_index`` columns are checked row by row.
+    """
+    import pyarrow.parquet as pq
+
+    root = Path(path)
+    try:
+        if not (root / "meta" / "info.json").exists():
+            return [f"{root}: not a dataset (no meta/info.json)"]
+        info = _read_info(root)
+        episodes = _read_episodes(root, info)
+    except DatasetError as exc:
+        return [str(exc)]
+    problems: list[str] = []
+    n, frames = info["total_episodes"], info["total_frames"]
+    try:
+        tasks = {r["task"] for r in _read_rows(root / "meta" / "tasks.parquet")}
+    except DatasetError as exc:
+        problems.append(str(exc))
+        tasks = None
+    if [e["episode_index"] for e in episodes] != list(range(n)):
+        have = len(episodes)
+        problems.append(
+            f"meta/episodes: {have} episodes with indices not 0..{n - 1} as info.json's "
+            f"total_episodes {n} says"
+        )
+    at = 0
+    by_file: dict[tuple[int, int], list[dict]] = {}
+    for e in episodes:
+        k = e["episode_index"]
+        if e["dataset_from_index"] != at or e["dataset_to_index"] - at != e["length"]:
+            problems.append(
+                f"episode {k}: frames [{e['dataset_from_index']}, {e['dataset_to_index']}) "
+                f"of length {e['length']}, expected to start at {at}"
+            )
+        at = e["dataset_to_index"]
+        if tasks is not None and not set(e["tasks"]) <= tasks:
+            problems.append(f"episode {k}: task {e['tasks']} not in meta/tasks.parquet")
+        asset = json.loads(e.get("meta") or "{}").get("object_mesh")
+        if asset and not (root / asset).exists():
+            problems.append(f"episode {k}: its object mesh {asset} is missing")
+        by_file.setdefault((e["data/chunk_index"], e["data/file_index"]), []).append(e)
+    if episodes and at != frames:
+        problems.append(f"meta/episodes: {at} frames, info.json's total_frames says {frames}")
+    want = set(info["features"])
+    for (c, f), eps in sorted(by_file.items()):
+        rel = info.get("data_path", DATA_PATH).format(chunk_index=c, file_index=f)
+        p = root / rel
+        if not p.exists():
+            problems.append(f"{rel}: missing (episodes {eps[0]['episode_index']}..)")
+            continue
+        try:
+            meta = pq.read_metadata(p)
+            names = set(pq.read_schema(p).names)
+        except (OSError, ValueError) as exc:
+            problems.append(f"{rel}: unreadable ({exc})")
+            continue
+        expect = sum(e["length"] for e in eps)
+        if meta.num_rows != expect:
+            problems.append(f"{rel}: {meta.num_rows} rows, its episodes have {expect} frames")
+        if want - names:
+            problems.append(f"{rel}: lacks the columns {sorted(want - names)}")
+        if not deep or want - names:
+            continue
+        try:
+            t = pq.read_table(p)
+        except (OSError, ValueError) as exc:
+            problems.append(f"{rel}: unreadable ({exc})")
+            continue
+        index, epi = np.asarray(t["index"]), np.asarray(t["episode_index"])
+        fi = np.asarray(t["frame_index"])
+        for e in eps:
+            rows = epi == e["episode_index"]
+            lo, L = e["dataset_from_index"], e["length"]
+            if not (
+                rows.sum() == L
+                and np.array_equal(index[rows], np.arange(lo, lo + L))
+                and np.array_equal(fi[rows], np.arange(L))
+            ):
+                problems.append(
+                    f"{rel}: the rows of episode {e['episode_index']} are not its frames "
+                    f"{lo}..{lo + L - 1} in order"
+                )
+    nxt = _next_file(root, info)
+    for template in (DATA_PATH, EPISODES_PATH):
+        for c, f in _listed(root, template):
+            if (c, f) >= nxt:
+                problems.append(
+                    f"{template.format(chunk_index=c, file_index=f)}: left by an append that "
+                    "did not finish (the next append removes it)"
+                )
+    return problems

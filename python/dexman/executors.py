@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import multiprocessing.connection
+import os
 import pickle
 import signal
 import time
@@ -21,23 +22,57 @@ from dexman.errors import DexmanError
 __all__ = ["run_local", "run_ray"]
 
 
-def _worker(path, name, work, config, threads, conn) -> None:
+def _stop_with_parent(parent: int) -> None:
+    """Asks the kernel to end this process when its parent dies (Linux), so that a worker
+    whose curate run was killed does not go on training for nobody."""
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass  # elsewhere, a send to the gone parent's pipe ends the worker
+    if os.getppid() != parent:  # the parent died before the request took effect
+        os._exit(1)
+
+
+def _worker(path, name, work, config, threads, conn, parent, digest="") -> None:
     from dexman.curate import process_demo
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C
-    res = process_demo(path, name, work, config, threads, say=conn.send)
-    atomic_write(Path(work) / "result.pkl", lambda p: p.write_bytes(pickle.dumps(res)))
+    _stop_with_parent(parent)
+
+    def say(line: str) -> None:
+        try:
+            conn.send(line)
+        except OSError:  # the parent is gone: nobody waits for this demo any more
+            os._exit(1)
+
+    res = process_demo(path, name, work, config, threads, say=say, digest=digest)
+    try:
+        atomic_write(Path(work) / "result.pkl", lambda p: p.write_bytes(pickle.dumps(res)))
+    except OSError as exc:  # a full stage cache: the result goes through the pipe instead
+        res.note = f"its result could not be saved in {work} ({exc})"
+        try:
+            conn.send(res)
+        except OSError:
+            os._exit(1)
     conn.close()
 
 
-def _drain(conn, emit) -> bool:
-    """Emits every line waiting on ``conn``; False once its worker's end is closed.
+def _drain(conn, emit, results: list | None = None) -> bool:
+    """Emits every line waiting on ``conn`` (a result sent instead of a line goes to
+    ``results``); False once its worker's end is closed.
 
     A worker killed in the middle of a send leaves a partial message: that reads as the
     end of the pipe, never as a hang."""
     try:
         while conn.poll():
-            emit(conn.recv())
+            msg = conn.recv()
+            if isinstance(msg, str):
+                emit(msg)
+            elif results is not None:
+                results.append(msg)
         return True
     except (EOFError, OSError, pickle.UnpicklingError):
         conn.close()
@@ -51,6 +86,7 @@ def _dead(job: dict, why: str):
     return DemoResult(
         job["name"],
         job["path"],
+        job.get("digest", ""),
         stage=done[-1] if done else None,
         error=why,
         seconds=time.perf_counter() - job.get("launched", time.perf_counter()),
@@ -66,7 +102,7 @@ def run_local(jobs, workers: int, threads: int, emit, finish) -> None:
     (the other workers keep the pipe open)."""
     ctx = mp.get_context("spawn")
     todo = list(jobs)
-    running: dict[str, list] = {}  # name -> [process, pipe end or None, job]
+    running: dict[str, list] = {}  # name -> [process, pipe end or None, job, sent results]
     try:
         while todo or running:
             while todo and len(running) < workers:
@@ -74,29 +110,33 @@ def run_local(jobs, workers: int, threads: int, emit, finish) -> None:
                 recv, send = ctx.Pipe(duplex=False)
                 p = ctx.Process(
                     target=_worker,
-                    args=(job["path"], job["name"], job["work"], job["config"], threads, send),
+                    args=(job["path"], job["name"], job["work"], job["config"], threads, send,
+                          os.getpid(), job.get("digest", "")),
                     daemon=True,
-                )
+                )  # fmt: skip
                 p.start()
                 send.close()  # the worker holds the only write end: its death reads as EOF
                 job["launched"] = time.perf_counter()
-                running[job["name"]] = [p, recv, job]
+                running[job["name"]] = [p, recv, job, []]
             waits = [r[1] for r in running.values() if r[1] is not None]
             waits += [r[0].sentinel for r in running.values()]
             mp.connection.wait(waits, timeout=0.5)
             for name, entry in list(running.items()):
-                p, conn, job = entry
-                if conn is not None and not _drain(conn, emit):
+                p, conn, job, sent = entry
+                if conn is not None and not _drain(conn, emit, sent):
                     entry[1] = conn = None
                 if p.is_alive():
                     continue
                 p.join()
                 if conn is not None:
-                    _drain(conn, emit)
+                    _drain(conn, emit, sent)
                     conn.close()
                 del running[name]
                 res_path = Path(job["work"]) / "result.pkl"
-                if p.exitcode == 0 and res_path.exists():
+                if p.exitcode == 0 and sent:
+                    res = sent[-1]
+                    emit(f"{name}: {res.note}")
+                elif p.exitcode == 0 and res_path.exists():
                     res = pickle.loads(res_path.read_bytes())
                     res_path.unlink()
                 else:
@@ -132,7 +172,8 @@ def run_ray(jobs, workers: int, threads: int, address: str | None, emit, finish)
     refs = {}
     for j in jobs:
         j["launched"] = time.perf_counter()
-        refs[remote.remote(j["path"], j["name"], j["work"], j["config"], threads)] = j
+        args = (j["path"], j["name"], j["work"], j["config"], threads)
+        refs[remote.remote(*args, digest=j.get("digest", ""))] = j
     while refs:
         ready, _ = ray.wait(list(refs), num_returns=1)
         job = refs.pop(ready[0])

@@ -13,12 +13,15 @@ __all__ = ["progress", "row", "summary_table", "write"]
 
 
 def row(res, metrics: dict, episodes: int) -> dict:
-    """A demo's report row: ``demo``, ``source``, ``stage`` reached, ``success_rate``, ``E_r``
-    (rad), ``E_t`` (m), ``baseline_success_rate``, ``mask_iou``, ``episodes`` written,
-    ``seconds`` (wall), ``stage_seconds`` and ``error`` (None when it got through)."""
+    """A demo's report row: ``demo``, ``source``, ``digest`` (of its content), ``stage``
+    reached, ``success_rate``, ``E_r`` (rad), ``E_t`` (m), ``baseline_success_rate``,
+    ``mask_iou``, ``episodes`` (its episodes in the dataset), ``seconds`` (wall),
+    ``stage_seconds``, ``error`` (None when it got through) and ``note`` (why a demo was
+    skipped)."""
     return {
         "demo": res.demo,
         "source": res.source,
+        "digest": res.digest,
         "stage": res.stage,
         "success_rate": metrics.get("success_rate"),
         "E_r": metrics.get("E_r"),
@@ -29,6 +32,7 @@ def row(res, metrics: dict, episodes: int) -> dict:
         "seconds": res.seconds,
         "stage_seconds": res.times,
         "error": res.error,
+        "note": res.note,
     }
 
 
@@ -71,17 +75,36 @@ def progress(total: int, initial: int):
     )
 
 
+def run_id() -> str:
+    """A name for this run, unique across the hosts and processes sharing a dataset."""
+    import os
+    import socket
+
+    stamp = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
+    return f"{stamp}-{socket.gethostname()}-{os.getpid()}"
+
+
 def write(out: Path, videos: Path, cfg_hash: str, names: list[str], rows: list[dict],
           interrupted: bool, started: float, log=print) -> dict:  # fmt: skip
     """The run's report: ``rows`` put in the order of the demos ``names``, totals
     (``demos``, ``processed``: through every stage, ``episodes``, ``seconds`` since the
-    ``started`` perf-counter time); written to ``out/report.json`` and logged as a table."""
+    ``started`` perf-counter time) and ``run`` (:func:`run_id`); logged as a table.
+
+    It is written to ``out/reports/<run>.json``. ``out/report.json`` is the dataset's report:
+    every demo's latest row (by content digest) over all the runs that wrote to it, with
+    ``runs`` listing their reports. It is updated under the dataset's lock, so runs side by
+    side never overwrite each other's rows."""
+    from dexman.datasets import dataset_lock
     from dexman.stages import stage_names
 
     last = stage_names()[-1]
     order = {n: k for k, n in enumerate(names)}
     rows.sort(key=lambda r: order[r["demo"]])
+    run = run_id()
+    for r in rows:
+        r["run"], r["config_hash"] = run, cfg_hash
     report = {
+        "run": run,
         "videos": str(videos),
         "dataset": str(out),
         "config_hash": cfg_hash,
@@ -93,8 +116,32 @@ def write(out: Path, videos: Path, cfg_hash: str, names: list[str], rows: list[d
         "rows": rows,
     }
     try:
-        atomic_write(out / "report.json", lambda p: p.write_text(json.dumps(report, indent=2)))
-    except OSError as exc:
-        log(f"could not write {out / 'report.json'}: {exc}")
+        atomic_write(out / "reports" / f"{run}.json",
+                     lambda p: p.write_text(json.dumps(report, indent=2)))  # fmt: skip
+        with dataset_lock(out):
+            merged = _merged(out / "report.json", report, last)
+            atomic_write(out / "report.json", lambda p: p.write_text(json.dumps(merged, indent=2)))
+    except Exception as exc:  # the report is a summary: its loss must not hide the run
+        log(f"could not write the report in {out}: {exc}")
     log(summary_table(rows))
     return report
+
+
+def _merged(path: Path, report: dict, last: str) -> dict:
+    """The dataset's report at ``path`` with the run's rows in place of earlier rows of the
+    same demo content."""
+    try:
+        old = json.loads(path.read_text())
+        rows, runs = list(old["rows"]), list(old.get("runs", []))
+    except (OSError, ValueError, KeyError, TypeError):
+        rows, runs = [], []
+    mine = {r["digest"] or r["demo"] for r in report["rows"]}
+    rows = [r for r in rows if (r.get("digest") or r.get("demo")) not in mine] + report["rows"]
+    return {
+        "dataset": report["dataset"],
+        "runs": [*runs, f"reports/{report['run']}.json"],
+        "demos": len(rows),
+        "processed": sum(1 for r in rows if r.get("error") is None and r.get("stage") == last),
+        "episodes": sum(r.get("episodes", 0) for r in rows),
+        "rows": rows,
+    }

@@ -90,9 +90,9 @@ def contact_pairs(keypoints: Any, objects: Any, poses: Any, thresholds: Any) -> 
         :class:`ContactPairs`.
     """
     kp = _floats(keypoints, "keypoints", ("T", "J", 3))
-    if isinstance(objects, np.ndarray) and objects.dtype != object:
-        objects = [objects] if objects.ndim == 2 else list(objects)
     try:
+        if isinstance(objects, np.ndarray) and objects.dtype != object:
+            objects = [objects] if objects.ndim == 2 else list(objects)
         objs = [_floats(o, f"objects[{i}]", ("V", 3)) for i, o in enumerate(objects)]
     except TypeError as exc:
         raise InvalidInputError(f"objects: expected a sequence of (V, 3) arrays ({exc})") from exc

@@ -12,7 +12,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
-import tempfile
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -21,6 +20,7 @@ import numpy as np
 import torch
 
 from dexman import sim
+from dexman._artifacts import atomic_write
 from dexman.errors import InvalidInputError
 from dexman.retarget import Reference
 from dexman.rl.ppo import PPO, PPOConfig
@@ -89,9 +89,12 @@ PRESETS = {
 def save_task(data: TaskData, run: Path) -> None:
     data.reference.save(run / "reference")
     data.scene.save(run / "scene")
-    with tempfile.NamedTemporaryFile(dir=run, suffix=".npz.tmp", delete=False) as f:
-        np.savez(f, targets=data.targets, human_keypoints=data.human_keypoints)
-    os.replace(f.name, run / "task.npz")
+
+    def npz(p: Path) -> None:
+        with open(p, "wb") as f:
+            np.savez(f, targets=data.targets, human_keypoints=data.human_keypoints)
+
+    atomic_write(run / "task.npz", npz, ".npz.tmp")
 
 
 def load_task(run: Path) -> TaskData:
@@ -113,9 +116,7 @@ def _saved_config(run: Path) -> TrainConfig:
 
 
 def _atomic_torch_save(obj, path: Path) -> None:
-    with tempfile.NamedTemporaryFile(dir=path.parent, suffix=".pt.tmp", delete=False) as f:
-        torch.save(obj, f)
-    os.replace(f.name, path)
+    atomic_write(path, lambda p: torch.save(obj, p), ".pt.tmp")
 
 
 def _curve(log_path: Path, png: Path) -> None:
@@ -150,10 +151,10 @@ def _curve(log_path: Path, png: Path) -> None:
     for ax in list(axes.flat)[len(panels) :]:
         ax.set_visible(False)
     fig.suptitle(f"{log_path.parent.name}: {len(rows)} updates", fontsize=11)
-    tmp = png.with_suffix(".tmp.png")
-    fig.savefig(tmp, dpi=80)
-    plt.close(fig)
-    os.replace(tmp, png)
+    try:
+        atomic_write(png, lambda p: fig.savefig(p, dpi=80, format="png"), ".png.tmp")
+    finally:
+        plt.close(fig)
 
 
 def _tensorboard(run: Path):

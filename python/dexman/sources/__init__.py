@@ -38,6 +38,7 @@ __all__ = [
     "Demo",
     "DemoError",
     "MocapDemo",
+    "demo_digest",
     "demo_id",
     "find_demos",
     "load_demo",
@@ -335,7 +336,15 @@ def _intrinsics(path: Path | None, h: int, w: int) -> tuple[np.ndarray, bool, fl
         raise DemoError(f"{path}: intrinsics need K (3×3) or fx, fy, cx, cy ({exc})") from exc
     if K.shape != (3, 3) or not np.isfinite(K).all() or K[0, 0] <= 0 or K[1, 1] <= 0:
         raise DemoError(f"{path}: K must be a finite 3×3 with positive focal lengths")
-    return K, True, d.get("fps")
+    fps = d.get("fps")
+    if fps is not None:
+        try:
+            fps = float(fps)
+        except (TypeError, ValueError):
+            fps = math.nan
+        if not math.isfinite(fps) or fps <= 0:
+            raise DemoError(f"{path}: fps must be a positive number, got {d['fps']!r}")
+    return K, True, fps
 
 
 def load_demo(path: str | Path) -> Demo | MocapDemo:
@@ -451,6 +460,33 @@ def demo_id(path: str | Path, root: str | Path) -> str:
     path, root = Path(path), Path(root)
     rel = path.relative_to(root) if path != root else Path(path.name)
     return "__".join(rel.with_suffix("").parts) if path.is_file() else "__".join(rel.parts)
+
+
+def demo_digest(path: str | Path) -> str:
+    """A SHA-256 hex digest of a demo's content: of a file's bytes, or of a folder's files
+    (their paths below it, sizes and bytes; hidden files left out). A renamed or moved copy
+    has the same digest; a changed file gives another."""
+    import hashlib
+
+    path = Path(path)
+    h = hashlib.sha256()
+    if path.is_dir():
+        files = sorted(
+            q for q in path.rglob("*")
+            if q.is_file() and not any(part.startswith(".") for part in q.relative_to(path).parts)
+        )  # fmt: skip
+    else:
+        files = [path]
+    try:
+        for q in files:
+            rel = q.relative_to(path).as_posix() if q != path else ""
+            h.update(f"{rel}\0{q.stat().st_size}\0".encode())
+            with open(q, "rb") as f:
+                while block := f.read(1 << 20):
+                    h.update(block)
+    except OSError as exc:
+        raise DemoError(f"{path}: cannot read the demo ({exc})") from exc
+    return h.hexdigest()
 
 
 def _is_mocap(p: Path) -> bool:
