@@ -67,6 +67,10 @@ BAD_CALLS = {
         lambda: geom.contact_pairs(np.zeros((1, 2, 3)), [P], SCALED[None, None], 0.1),
         "poses",
     ),
+    "contact objects a 0-d array": (
+        lambda: geom.contact_pairs(np.zeros((1, 2, 3)), np.array(1.0), EYE[None, None], 0.1),
+        "objects",
+    ),
     "contact no objects": (
         lambda: geom.contact_pairs(np.zeros((1, 2, 3)), [], np.zeros((1, 0, 4, 4)), 0.1),
         "objects",

@@ -465,3 +465,50 @@ def test_curate_runs_side_by_side_through_ray(tmp_path, four_cached_demos):
             _, err = p.communicate(timeout=600)
             assert p.returncode == 0, err
         _check_all_there(out, evaluations, {sources.demo_digest(single[n] / n) for n in names})
+
+
+def test_a_worker_stops_when_its_run_is_killed(tmp_path, demo_src):
+    videos = videos_with(tmp_path, demo_src, ("orphan",))
+    out, cfg = tmp_path / "ds", tmp_path / "long.json"
+    cfg.write_text(json.dumps({**CONFIG, "train": {**CONFIG["train"], "updates": 2000}}))
+    p = _dexman("curate", "--videos", videos, "--out", out, "--config", cfg,
+                env=os.environ | {"PYTHONUNBUFFERED": "1"})  # fmt: skip
+    for line in p.stdout:  # killed in a long training stage, with no line to send for long
+        if ": retarget done" in line:
+            break
+    time.sleep(1.0)
+    children = Path(f"/proc/{p.pid}/task/{p.pid}/children").read_text().split()
+    workers = [int(c) for c in children
+               if "spawn_main" in Path(f"/proc/{c}/cmdline").read_text()]  # fmt: skip
+    assert workers
+    os.kill(p.pid, signal.SIGKILL)  # the parent only, not its process group
+    p.wait()
+
+    def running(w: int) -> bool:  # a zombie waiting for init to reap it has stopped
+        try:
+            return Path(f"/proc/{w}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+        except OSError:
+            return False
+
+    deadline = time.time() + 10
+    while time.time() < deadline and any(running(w) for w in workers):
+        time.sleep(0.2)
+    assert not any(running(w) for w in workers), "the worker went on after its run was killed"
+
+
+def test_a_full_stage_cache_is_named(tmp_path, demo_src, monkeypatch):
+    videos = videos_with(tmp_path, demo_src, ("rest", "full"))
+    out, cfg = tmp_path / "ds", curate.CurateConfig.from_dict(CONFIG)
+    monkeypatch.setenv(curate.FAULT_ENV, "full:train:enospc")
+    report = curate.curate(videos, out, cfg, log=lambda m: None)
+    rows = {r["demo"]: r for r in report["rows"]}
+    assert "No space left on device" in rows["full"]["error"]
+    assert rows["full"]["error"].startswith("train: ") and rows["rest"]["error"] is None
+    assert not list((out / ".work").rglob("*.tmp"))
+    # The result itself cannot be saved: it reaches the dataset through the pipe.
+    monkeypatch.setenv(curate.FAULT_ENV, "full:result:enospc")
+    report = curate.curate(videos, out, cfg, log=lambda m: None)
+    rows = {r["demo"]: r for r in report["rows"]}
+    assert rows["full"]["error"] is None and rows["full"]["episodes"] >= 1
+    assert "could not be saved" in rows["full"]["note"]
+    assert datasets.check(out) == []

@@ -179,6 +179,9 @@ def _broken(tmp_path, demos, what):
         np.savez(p / "hands.npz", keypoints=z["keypoints"][:10], valid=z["valid"][:10])
     elif what == "bad_intrinsics":
         (p / "intrinsics.json").write_text(json.dumps({"K": [[0, 0, 0]]}))
+    elif what == "bad_fps":
+        d = json.loads((p / "intrinsics.json").read_text())
+        (p / "intrinsics.json").write_text(json.dumps({**d, "fps": "abc"}))
     elif what == "no_video":
         shutil.rmtree(p / "frames")
     elif what == "no_hand":
@@ -199,6 +202,7 @@ def _broken(tmp_path, demos, what):
     [
         ("short_hands", "hands.npz: 10 frames"),
         ("bad_intrinsics", "intrinsics.json"),
+        ("bad_fps", "intrinsics.json: fps must be a positive number, got 'abc'"),
         ("no_video", "no video file"),
         ("no_hand", "no hand found"),
         ("no_depth", "no depth"),

@@ -14,6 +14,7 @@ all is the run a failure.
 
 from __future__ import annotations
 
+import errno
 import json
 import os
 import shutil
@@ -35,7 +36,8 @@ __all__ = ["PRESETS", "CurateConfig", "DemoResult", "curate", "process_demo"]
 CurateConfig = PipelineConfig
 """The settings of a curation run: those of every stage (:class:`PipelineConfig`)."""
 FAULT_ENV = "DEXMAN_FAULT"
-"""Test hook: ``<demo id>:<stage>:<raise|exit|kill>`` fails that stage of that demo so."""
+"""Test hook: ``<demo id>:<stage>:<raise|exit|kill|enospc>`` fails that stage of that demo so
+(``enospc``: as a full disk does; stage ``result``: the worker's saving of its result)."""
 
 
 @dataclass
@@ -66,6 +68,8 @@ def _fault(name: str, stage: str) -> None:
         os._exit(3)
     if how == "kill":
         os.kill(os.getpid(), signal.SIGKILL)
+    if how == "enospc":
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
     raise RuntimeError(f"injected fault in {stage}")
 
 

@@ -37,7 +37,7 @@ def _stop_with_parent(parent: int) -> None:
 
 
 def _worker(path, name, work, config, threads, conn, parent, digest="") -> None:
-    from dexman.curate import process_demo
+    from dexman.curate import _fault, process_demo
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C
     _stop_with_parent(parent)
@@ -50,6 +50,7 @@ def _worker(path, name, work, config, threads, conn, parent, digest="") -> None:
 
     res = process_demo(path, name, work, config, threads, say=say, digest=digest)
     try:
+        _fault(name, "result")
         atomic_write(Path(work) / "result.pkl", lambda p: p.write_bytes(pickle.dumps(res)))
     except OSError as exc:  # a full stage cache: the result goes through the pipe instead
         res.note = f"its result could not be saved in {work} ({exc})"

@@ -1,0 +1,129 @@
+"""Dataset scale: what an append costs as the dataset grows, and the time to write and to read
+back every episode, for dexman's writer and LeRobot's own (``LeRobotDataset``) side by side.
+
+Each episode has 60 frames of 174 float32 values (a 58-D state, velocity and action), as
+curated skills do. Episodes are appended one at a time, as ``dexman curate`` appends a demo's
+rollouts; the cost of an append is the median over a window of appends around 10, 1,000 and
+10,000 episodes. Reading back loads every frame into memory.
+
+    python benchmarks/datasets.py --quick --json
+
+``--quick`` stops LeRobot's writer at 1,000 episodes (its appends are much slower); dexman's
+always goes to 10,000.
+"""
+
+from __future__ import annotations
+
+import shutil
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from dexman import datasets
+
+from _common import main
+
+FRAMES, DIM, FPS = 60, 58, 30
+MILESTONES = (10, 1000, 10000)
+WINDOW = 9  # appends timed around each milestone
+
+
+def episode(k: int) -> dict[str, np.ndarray]:
+    rng = np.random.default_rng(k)
+    return {
+        name: rng.normal(size=(FRAMES, DIM)).astype(np.float32)
+        for name in ("observation.state", "observation.velocity", "action")
+    }
+
+
+def _fill(append, total: int) -> tuple[dict[int, float], float]:
+    """Appends ``total`` episodes; returns the median append time (s) around each milestone
+    not past ``total``, and the wall time of all appends."""
+    costs: dict[int, list[float]] = {m: [] for m in MILESTONES if m <= total}
+    t_all = time.perf_counter()
+    for k in range(total):
+        t0 = time.perf_counter()
+        append(k)
+        dt = time.perf_counter() - t0
+        for m in costs:
+            if m - WINDOW // 2 - 1 <= k < m + WINDOW // 2:
+                costs[m].append(dt)
+    return {m: float(np.median(v)) for m, v in costs.items()}, time.perf_counter() - t_all
+
+
+def bench_dexman(root: Path, total: int) -> dict:
+    w = datasets.DatasetWriter(root, FPS)
+
+    def append(k):
+        w.add_episodes([datasets.Episode(episode(k), "lift the box", {"k": k})], key=f"ep{k}")
+
+    costs, wall = _fill(append, total)
+    t0 = time.perf_counter()
+    ds = datasets.load(root)
+    table = ds.to_arrow()
+    read = time.perf_counter() - t0
+    assert table.num_rows == total * FRAMES and len(ds) == total
+    return {"costs": costs, "write_s": wall, "read_s": read}
+
+
+def bench_lerobot(root: Path, total: int) -> dict | None:
+    try:
+        from lerobot.datasets.lerobot_dataset import LeRobotDataset
+    except ImportError:
+        return None
+    features = {
+        name: {"dtype": "float32", "shape": (DIM,), "names": None}
+        for name in ("observation.state", "observation.velocity", "action")
+    }
+    ds = LeRobotDataset.create(
+        "local/bench", FPS, features=features, root=root, robot_type="g1", use_videos=False
+    )
+
+    def append(k):
+        for frame in range(FRAMES):
+            ds.add_frame({n: a[frame] for n, a in episode(k).items()} | {"task": "lift the box"})
+        ds.save_episode()
+
+    costs, wall = _fill(append, total)
+    t0 = time.perf_counter()
+    ds.finalize()
+    wall += time.perf_counter() - t0
+    t0 = time.perf_counter()
+    back = LeRobotDataset("local/bench", root=root)
+    rows = back.hf_dataset.with_format("arrow")[:]
+    read = time.perf_counter() - t0
+    assert len(rows) == total * FRAMES
+    return {"costs": costs, "write_s": wall, "read_s": read}
+
+
+def run(quick: bool) -> dict:
+    tmp = Path(tempfile.mkdtemp(prefix="dexman-bench-datasets-"))
+    try:
+        ours = bench_dexman(tmp / "dexman", MILESTONES[-1])
+        theirs = bench_lerobot(tmp / "lerobot", 1000 if quick else MILESTONES[-1])
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    out = {"episode_frames": FRAMES, "floats_per_frame": 3 * DIM}
+    for m, c in ours["costs"].items():
+        out[f"dexman_append_ms_at_{m}"] = 1e3 * c
+    first, last = ours["costs"][MILESTONES[0]], ours["costs"][MILESTONES[-1]]
+    out["dexman_append_growth_10_to_10000"] = last / first
+    out["dexman_write_s_10000"] = ours["write_s"]
+    out["dexman_read_s_10000"] = ours["read_s"]
+    if theirs is None:
+        out["lerobot"] = "not installed (pip install 'dexman[dev]')"
+        return out
+    n = max(theirs["costs"])
+    for m, c in theirs["costs"].items():
+        out[f"lerobot_append_ms_at_{m}"] = 1e3 * c
+        out[f"append_cost_ratio_lerobot_over_dexman_at_{m}"] = c / ours["costs"][m]
+    out[f"lerobot_append_growth_10_to_{n}"] = theirs["costs"][n] / theirs["costs"][MILESTONES[0]]
+    out[f"lerobot_write_s_{n}"] = theirs["write_s"]
+    out[f"lerobot_read_s_{n}"] = theirs["read_s"]
+    return out
+
+
+if __name__ == "__main__":
+    main(run, __doc__)
