@@ -14,8 +14,14 @@ $(PY):
 	$(PY) -m pip install --quiet --upgrade pip
 
 # Editable install: maturin builds dexman._core (release) into python/dexman.
+# lerobot-dataset imports torchvision (for image transforms) without declaring it, and every
+# torchvision release pins one torch minor: installed without its dependencies, so that pip
+# keeps the torch the project resolved instead of downloading another. Its transforms are
+# pure Python and work on the newer torch.
+TORCHVISION ?= torchvision==0.29.2
 $(STAMP): $(PY) $(SOURCES)
 	$(PY) -m pip install --quiet -e '.[dev]'
+	$(PY) -m pip install --quiet --no-deps '$(TORCHVISION)'
 	@touch $(STAMP) $(STAMP_RUNTIME)
 
 $(STAMP_RUNTIME): $(PY) $(SOURCES)

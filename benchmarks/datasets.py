@@ -3,8 +3,8 @@ back every episode, for dexman's writer and LeRobot's own (``LeRobotDataset``) s
 
 Each episode has 60 frames of 174 float32 values (a 58-D state, velocity and action), as
 curated skills do. Episodes are appended one at a time, as ``dexman curate`` appends a demo's
-rollouts; the cost of an append is the median over a window of appends around 10, 1,000 and
-10,000 episodes. Reading back loads every frame into memory.
+rollouts; the cost of an append at N episodes is the median (and the mean) over the 40 appends
+that follow the N-th. Reading back loads every frame into memory.
 
     python benchmarks/datasets.py --quick --json
 
@@ -15,6 +15,7 @@ always goes to 10,000.
 from __future__ import annotations
 
 import shutil
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -25,9 +26,13 @@ from dexman import datasets
 
 from _common import main
 
+# This file has the name of Hugging Face's `datasets`, which LeRobot imports: its folder leaves
+# the module search path once _common is in.
+sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
+
 FRAMES, DIM, FPS = 60, 58, 30
 MILESTONES = (10, 1000, 10000)
-WINDOW = 9  # appends timed around each milestone
+WINDOW = 40  # appends timed after each milestone
 
 
 def episode(k: int) -> dict[str, np.ndarray]:
@@ -38,19 +43,22 @@ def episode(k: int) -> dict[str, np.ndarray]:
     }
 
 
-def _fill(append, total: int) -> tuple[dict[int, float], float]:
-    """Appends ``total`` episodes; returns the median append time (s) around each milestone
-    not past ``total``, and the wall time of all appends."""
+def _fill(append, total: int) -> tuple[dict[int, float], dict[int, float], float]:
+    """Appends ``total`` + WINDOW episodes; returns the median and the mean append time (s)
+    after each milestone up to ``total``, and the wall time of the first ``total`` appends."""
     costs: dict[int, list[float]] = {m: [] for m in MILESTONES if m <= total}
     t_all = time.perf_counter()
-    for k in range(total):
+    for k in range(total + WINDOW):
+        if k == total:
+            wall = time.perf_counter() - t_all
         t0 = time.perf_counter()
         append(k)
         dt = time.perf_counter() - t0
         for m in costs:
-            if m - WINDOW // 2 - 1 <= k < m + WINDOW // 2:
+            if m <= k < m + WINDOW:
                 costs[m].append(dt)
-    return {m: float(np.median(v)) for m, v in costs.items()}, time.perf_counter() - t_all
+    median = {m: float(np.median(v)) for m, v in costs.items()}
+    return median, {m: float(np.mean(v)) for m, v in costs.items()}, wall
 
 
 def bench_dexman(root: Path, total: int) -> dict:
@@ -59,20 +67,26 @@ def bench_dexman(root: Path, total: int) -> dict:
     def append(k):
         w.add_episodes([datasets.Episode(episode(k), "lift the box", {"k": k})], key=f"ep{k}")
 
-    costs, wall = _fill(append, total)
+    costs, means, wall = _fill(append, total)
     t0 = time.perf_counter()
     ds = datasets.load(root)
     table = ds.to_arrow()
     read = time.perf_counter() - t0
-    assert table.num_rows == total * FRAMES and len(ds) == total
-    return {"costs": costs, "write_s": wall, "read_s": read}
+    assert table.num_rows == (total + WINDOW) * FRAMES and len(ds) == total + WINDOW
+    return {"costs": costs, "means": means, "write_s": wall, "read_s": read}
 
 
 def bench_lerobot(root: Path, total: int) -> dict | None:
-    try:
-        from lerobot.datasets.lerobot_dataset import LeRobotDataset
+    try:  # the standalone package of LeRobot's dataset module, or LeRobot itself
+        from ledataset.datasets.lerobot_dataset import LeRobotDataset
     except ImportError:
-        return None
+        try:
+            from lerobot.datasets.lerobot_dataset import LeRobotDataset
+        except ImportError:
+            return None
+    import datasets as hf  # Hugging Face's: its per-episode progress bars would flood the output
+
+    hf.disable_progress_bars()
     features = {
         name: {"dtype": "float32", "shape": (DIM,), "names": None}
         for name in ("observation.state", "observation.velocity", "action")
@@ -86,7 +100,7 @@ def bench_lerobot(root: Path, total: int) -> dict | None:
             ds.add_frame({n: a[frame] for n, a in episode(k).items()} | {"task": "lift the box"})
         ds.save_episode()
 
-    costs, wall = _fill(append, total)
+    costs, means, wall = _fill(append, total)
     t0 = time.perf_counter()
     ds.finalize()
     wall += time.perf_counter() - t0
@@ -94,8 +108,8 @@ def bench_lerobot(root: Path, total: int) -> dict | None:
     back = LeRobotDataset("local/bench", root=root)
     rows = back.hf_dataset.with_format("arrow")[:]
     read = time.perf_counter() - t0
-    assert len(rows) == total * FRAMES
-    return {"costs": costs, "write_s": wall, "read_s": read}
+    assert len(rows) == (total + WINDOW) * FRAMES
+    return {"costs": costs, "means": means, "write_s": wall, "read_s": read}
 
 
 def run(quick: bool) -> dict:
@@ -108,20 +122,22 @@ def run(quick: bool) -> dict:
     out = {"episode_frames": FRAMES, "floats_per_frame": 3 * DIM}
     for m, c in ours["costs"].items():
         out[f"dexman_append_ms_at_{m}"] = 1e3 * c
+        out[f"dexman_append_mean_ms_at_{m}"] = 1e3 * ours["means"][m]
     first, last = ours["costs"][MILESTONES[0]], ours["costs"][MILESTONES[-1]]
     out["dexman_append_growth_10_to_10000"] = last / first
     out["dexman_write_s_10000"] = ours["write_s"]
-    out["dexman_read_s_10000"] = ours["read_s"]
+    out[f"dexman_read_s_{MILESTONES[-1] + WINDOW}"] = ours["read_s"]
     if theirs is None:
         out["lerobot"] = "not installed (pip install 'dexman[dev]')"
         return out
     n = max(theirs["costs"])
     for m, c in theirs["costs"].items():
         out[f"lerobot_append_ms_at_{m}"] = 1e3 * c
+        out[f"lerobot_append_mean_ms_at_{m}"] = 1e3 * theirs["means"][m]
         out[f"append_cost_ratio_lerobot_over_dexman_at_{m}"] = c / ours["costs"][m]
     out[f"lerobot_append_growth_10_to_{n}"] = theirs["costs"][n] / theirs["costs"][MILESTONES[0]]
     out[f"lerobot_write_s_{n}"] = theirs["write_s"]
-    out[f"lerobot_read_s_{n}"] = theirs["read_s"]
+    out[f"lerobot_read_s_{n + WINDOW}"] = theirs["read_s"]
     return out
 
 

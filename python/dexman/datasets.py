@@ -79,8 +79,11 @@ def _write_table(table, path: Path) -> None:
     atomic_write(path, lambda p: pq.write_table(table, p))
 
 
-def _write_json(obj: Any, path: Path) -> None:
-    atomic_write(path, lambda p: p.write_text(json.dumps(obj, indent=2)))
+def _write_json(obj: Any, path: Path, compact: bool = False) -> None:
+    # Indented JSON goes through json's Python encoder, ten times slower than its C one:
+    # the stats, rewritten by every append, are written compact.
+    text = json.dumps(obj) if compact else json.dumps(obj, indent=2)
+    atomic_write(path, lambda p: p.write_text(text))
 
 
 def check_writable(root: str | os.PathLike) -> None:
@@ -472,7 +475,7 @@ class DatasetWriter:
                 pa.table({"task": [t for t, _ in order], "task_index": [i for _, i in order]}),
                 self.root / "meta" / "tasks.parquet",
             )
-        _write_json(stats, self.root / "meta" / "stats.json")
+        _write_json(stats, self.root / "meta" / "stats.json", compact=True)
         features = {
             **features,
             "timestamp": {"dtype": "float32", "shape": [1], "names": None},
@@ -582,23 +585,37 @@ def _read_rows(path: Path) -> list[dict]:
         raise DatasetError(f"{path}: unreadable ({exc})") from exc
 
 
+def _read_tables(paths: list[Path], schema=None):
+    """The Parquet files as one table, read in parallel; a file that cannot be read is a
+    :class:`DatasetError` naming it."""
+    import pyarrow.dataset as pads
+
+    try:
+        return pads.dataset([str(p) for p in paths], format="parquet", schema=schema).to_table()
+    except (OSError, ValueError) as exc:
+        for p in paths:  # which one
+            if not p.exists():
+                raise DatasetError(
+                    f"{p}: missing (dexman inspect --check lists the damage)"
+                ) from exc
+            try:
+                pads.dataset(str(p), format="parquet", schema=schema).to_table()
+            except (OSError, ValueError) as one:
+                raise DatasetError(f"{p}: unreadable ({one})") from one
+        raise DatasetError(f"{paths[0].parent}: unreadable ({exc})") from exc
+
+
 def _read_episodes(root: Path, info: dict) -> list[dict]:
     """The committed episodes' metadata rows, in order."""
-    import pyarrow as pa
-    import pyarrow.parquet as pq
-
     nxt = _next_file(root, info)
-    tables = []
-    for idx in _listed(root, EPISODES_PATH):
-        if idx < nxt:
-            path = root / EPISODES_PATH.format(chunk_index=idx[0], file_index=idx[1])
-            try:
-                tables.append(pq.read_table(path))
-            except (OSError, ValueError) as exc:
-                raise DatasetError(f"{path}: unreadable ({exc})") from exc
-    if not tables:
+    paths = [
+        root / EPISODES_PATH.format(chunk_index=c, file_index=f)
+        for c, f in _listed(root, EPISODES_PATH)
+        if (c, f) < nxt
+    ]
+    if not paths:
         return []
-    rows = pa.concat_tables(tables, promote_options="default").to_pylist()
+    rows = _read_tables(paths, _episodes_table([]).schema).to_pylist()
     rows = [r for r in rows if r["episode_index"] < info["total_episodes"]]
     return sorted(rows, key=lambda r: r["episode_index"])
 
@@ -625,7 +642,7 @@ class SkillDataset:
         """All frames as one Arrow table."""
         import pyarrow as pa
 
-        t = pa.concat_tables([_read_data(f) for f in self.data_files()])
+        t = _read_tables(self.data_files())
         return t.filter(pa.array(np.asarray(t["index"]) < self.info["total_frames"]))
 
     def episode(self, k: int) -> dict[str, np.ndarray]:
