@@ -86,8 +86,8 @@ def test_curate_writes_a_dataset_and_skips_it_on_a_rerun(tmp_path, demo_src, cap
     e = ds.episode(0)
     L = len(e["observation.state"])
     assert L == 29  # every step of the 30-frame reference
-    assert e["action"].shape == (L, 58) and e["observation.object_pose"].shape == (L, 1, 4, 4)
-    assert e["reference.human_keypoints"].shape == (L, 2, 9, 3)
+    assert e["action"].shape == (L, 58) and e["observation.object_pose"].shape == (L, 7)
+    assert e["reference.human_keypoints"].shape == (L, 54)
     assert not e["reference.human_valid"][:, 0].any() and e["reference.human_valid"][:, 1].all()
     m = e["meta"]
     assert m["demo"] == "rest" and m["success"] and m["config_hash"] == good["config_hash"]
@@ -95,8 +95,19 @@ def test_curate_writes_a_dataset_and_skips_it_on_a_rerun(tmp_path, demo_src, cap
     assert 0.2 < m["mask_iou"] <= 1.0 and m["E_t"] < 0.03
     assert (out / m["object_mesh"]).exists() and m["dexman_version"]
     assert ds.tasks == ["grasp the box with the right hand"]
-    names = ds.info["features"]["observation.state"]["names"]
+    feats = ds.info["features"]
+    names = feats["observation.state"]["names"]
     assert len(names) == 58 and names[0] == "left_shoulder_pitch_joint"
+    quat = ["object_0.qw", "object_0.qx", "object_0.qy", "object_0.qz"]
+    assert feats["observation.object_pose"]["names"][3:7] == quat
+    for f in feats.values():  # 1-D, a name per value
+        if f["dtype"] != "video":
+            assert len(f["shape"]) == 1 and (f["names"] is None or len(f["names"]) == f["shape"][0])
+    for cam in ("third_person", "head"):
+        assert feats[f"observation.images.{cam}"]["shape"] == [96, 128, 3]
+        view = ds.video(0, f"observation.images.{cam}")
+        assert view.shape == (L, 96, 128, 3) and view.std() > 5  # not a blank picture
+    assert datasets.check(out) == []
 
     # The rerun finds the episodes and skips the demo; nothing is written twice.
     assert run_cli("curate", "--videos", videos, "--out", out, "--config", cfg) == 0

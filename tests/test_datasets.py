@@ -19,7 +19,7 @@ def episode(L, seed):
     return {
         "observation.state": rng.normal(size=(L, 58)),
         "action": rng.normal(size=(L, 58)),
-        "observation.object_pose": rng.normal(size=(L, 4, 4)),
+        "observation.object_pose": rng.normal(size=(L, 7)),
         "reward": rng.normal(size=L),
     }
 
@@ -88,6 +88,8 @@ def test_bad_episodes_and_paths_fail_clearly(tmp_path):
     w.add_episode({"a": np.zeros((3, 2))}, "t")
     with pytest.raises(InvalidInputError, match="do not match"):
         w.add_episode({"a": np.zeros((3, 5))}, "t")
+    with pytest.raises(InvalidInputError, match="features are 1-D"):
+        w.add_episode({"a": np.zeros((3, 4, 4))}, "t")
     blocker = tmp_path / "file"
     blocker.write_text("")
     with pytest.raises(datasets.DatasetError, match="cannot write"):

@@ -31,7 +31,7 @@ from dexman.stages import STAGES, Context
 from dexman.stages.config import PRESETS, PipelineConfig
 from dexman.stages.evaluate import Evaluation
 
-__all__ = ["PRESETS", "CurateConfig", "DemoResult", "curate", "process_demo"]
+__all__ = ["PRESETS", "CameraConfig", "CurateConfig", "DemoResult", "curate", "process_demo"]
 
 CurateConfig = PipelineConfig
 """The settings of a curation run: those of every stage (:class:`PipelineConfig`)."""
@@ -153,24 +153,55 @@ def demo_key(digest: str, cfg_hash: str) -> str:
     return f"{digest}:{cfg_hash}"
 
 
-def _write_episodes(writer, res: DemoResult, cfg: CurateConfig) -> list[int]:
-    """Appends the demo's successful rollouts in one commit (none of them if it fails);
-    returns their episode indices. A demo whose episodes are committed already (another run
-    wrote them) is not written twice: its indices come back."""
-    import trimesh
+@dataclass(frozen=True)
+class CameraConfig:
+    """The camera views rendered into every episode written (:mod:`dexman.cameras`). They do
+    not change what the stages compute, so they are not part of the config hash."""
 
-    from dexman import __version__
+    names: tuple[str, ...] = ("third_person", "head")
+    """Which views (``observation.images.<name>``); empty for none."""
+    height: int = 96
+    width: int = 128
+    """Pixels; even (H.264's yuv420p)."""
+
+    def __post_init__(self) -> None:
+        from dexman.cameras import CAMERAS
+
+        bad = [n for n in self.names if n not in CAMERAS]
+        if bad:
+            raise InvalidInputError(f"cameras: {bad} not among {list(CAMERAS)}")
+        for what, v in (("height", self.height), ("width", self.width)):
+            if not (isinstance(v, int) and v >= 16 and v % 2 == 0):
+                raise InvalidInputError(f"cameras: {what} must be an even integer >= 16, got {v}")
+
+
+def episodes_of(res: DemoResult, cfg: CurateConfig, cameras: CameraConfig | None = None):
+    """The demo's successful rollouts as dataset episodes: 1-D named features
+    (:func:`dexman.features.from_episode`), the camera views, and the metadata. Returns
+    ``(episodes, names, seconds spent rendering per episode)``."""
+    from dexman import __version__, features
+    from dexman import cameras as cam_mod
+    from dexman import robot as robot_mod
     from dexman.datasets import Episode
 
+    cameras = CameraConfig() if cameras is None else cameras
     ev, cfg_hash = res.evaluation, cfg.hash()
     asset = f"assets/{res.demo}-{res.digest[:12]}.obj"
-    obj = trimesh.Trimesh(ev.vertices, ev.faces, process=False).export(file_type="obj")
-    atomic_write(writer.root / asset, lambda p: p.write_bytes(obj.encode()))
-    joints = ev.info["joint_names"]
-    names = {k: joints for k in ("observation.state", "observation.velocity", "action")}
-    names["reference.q"] = joints
-    episodes = []
-    for k, (frames, em) in enumerate(zip(ev.episodes, ev.episode_meta, strict=True)):
+    robot = robot_mod.load(ev.info["robot"])
+    kp_names = [f"{side}_{k}" for side in robot.hands for k in robot_mod.KEYPOINTS]
+    scene = cam_mod.Scene(robot, ev.vertices, ev.faces, ev.info["table"], ev.info["robot_base"])
+    views = cam_mod.episode_cameras(ev.info, robot, cameras.height, cameras.width)
+    episodes, names, t0 = [], {}, time.perf_counter()
+    for k, (cols, em) in enumerate(zip(ev.episodes, ev.episode_meta, strict=True)):
+        frames, names = features.from_episode(
+            cols, ev.info["joint_names"], kp_names, list(robot_mod.KEYPOINTS)
+        )
+        videos = {
+            f"observation.images.{n}": cam_mod.render(
+                scene, views[n], cols["observation.state"], cols["observation.object_pose"]
+            )
+            for n in cameras.names
+        }
         meta = {"demo": res.demo, "source": str(Path(res.source).resolve()),
                 "demo_digest": res.digest, "rollout": k, "object_mesh": asset,
                 "success": em["success"], "E_t": em["E_t"], "E_r": em["E_r"],
@@ -178,8 +209,23 @@ def _write_episodes(writer, res: DemoResult, cfg: CurateConfig) -> list[int]:
                 "robot_base": ev.info["robot_base"], "table": ev.info["table"],
                 "config_hash": cfg_hash, "seed": cfg.seed,
                 "dexman_version": __version__}  # fmt: skip
-        episodes.append(Episode(frames, ev.info["task"], meta))
-    return writer.add_episodes(episodes, names, key=demo_key(res.digest, cfg_hash))
+        episodes.append(Episode(frames, ev.info["task"], meta, videos))
+    per_episode = (time.perf_counter() - t0) / max(len(episodes), 1)
+    return episodes, names, per_episode
+
+
+def _write_episodes(writer, res: DemoResult, cfg: CurateConfig, cameras=None) -> list[int]:
+    """Appends the demo's successful rollouts in one commit (none of them if it fails);
+    returns their episode indices. A demo whose episodes are committed already (another run
+    wrote them) is not written twice: its indices come back."""
+    import trimesh
+
+    ev = res.evaluation
+    episodes, names, _ = episodes_of(res, cfg, cameras)
+    asset = episodes[0].metadata["object_mesh"]
+    obj = trimesh.Trimesh(ev.vertices, ev.faces, process=False).export(file_type="obj")
+    atomic_write(writer.root / asset, lambda p: p.write_bytes(obj.encode()))
+    return writer.add_episodes(episodes, names, key=demo_key(res.digest, cfg.hash()))
 
 
 def find_jobs(videos: Path, work: Path, cfg: CurateConfig) -> list[dict]:
@@ -217,6 +263,7 @@ def curate(
     address: str | None = None,
     resume: bool = True,
     work: str | os.PathLike | None = None,
+    cameras: CameraConfig | None = None,
     log=print,
 ) -> dict:
     """Curates every demo under ``videos`` into the dataset ``out``; returns the report.
@@ -229,6 +276,7 @@ def curate(
         resume: reuse the cached stages and skip demos whose episodes are in the dataset;
             ``False`` recomputes every stage (episodes already written are kept, not doubled).
         work: the stage cache (default ``out/.work``).
+        cameras: the camera views of the episodes (default :class:`CameraConfig`).
 
     The report (also ``out/report.json``) has one row per demo (:func:`dexman.report.row`).
     ``report["processed"]`` counts the demos that got through every stage.
@@ -294,7 +342,7 @@ def curate(
                 if writer is None:
                     info = res.evaluation.info
                     writer = datasets.DatasetWriter(out, info["fps"], robot_type=info["robot"])
-                written = _write_episodes(writer, res, cfg)
+                written = _write_episodes(writer, res, cfg, cameras)
             except Exception as exc:  # a fault of the disk or the dataset ends this demo only
                 why = str(exc) if isinstance(exc, (OSError, DexmanError)) else repr(exc)
                 res.error = f"writing the dataset: {why}"

@@ -65,6 +65,11 @@ __all__ = [
 CODEBASE_VERSION = "v3.0"
 DATA_PATH = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
 EPISODES_PATH = "meta/episodes/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
+VIDEO_PATH = "videos/{video_key}/chunk-{chunk_index:03d}/file-{file_index:03d}.mp4"
+LAYOUT = 2
+"""dexman's layout version (``info.json``'s ``dexman.layout``). Layout 1 stored poses as 4×4
+matrices and features of several dimensions, and had no camera views."""
+QUANTILES = (0.01, 0.10, 0.50, 0.90, 0.99)
 INDEX_COLUMNS = ("timestamp", "frame_index", "episode_index", "index", "task_index")
 LOCK_NAME = ".dexman.lock"
 KEY_COLUMN = "dexman/key"
@@ -153,11 +158,14 @@ class Episode:
             ``action``), all of length ``L``. Float arrays are stored as float32.
         task: the task string (one ``task_index`` per distinct string).
         metadata: JSON-able episode metadata (demo, metrics, seed, ...).
+        videos: camera views ``(L, H, W, 3)`` uint8 RGB by feature name (e.g.
+            ``observation.images.head``), stored as mp4 video features.
     """
 
     frames: dict[str, np.ndarray]
     task: str
     metadata: dict[str, Any] = field(default_factory=dict)
+    videos: dict[str, np.ndarray] = field(default_factory=dict)
 
 
 def _read_json(path: Path, what: str) -> Any:
@@ -198,7 +206,7 @@ def _listed(root: Path, template: str) -> list[tuple[int, int]]:
     """The ``(chunk, file)`` indices of the files matching a path template, in order."""
     out = []
     base = template.split("/chunk-")[0]
-    for p in (root / base).glob("chunk-*/file-*.parquet"):
+    for p in (root / base).glob("chunk-*/file-*" + Path(template).suffix):
         try:
             out.append((int(p.parent.name[6:]), int(p.stem[5:])))
         except ValueError:
@@ -258,6 +266,15 @@ class DatasetWriter:
 
     def _check_info(self, info: dict) -> None:
         path = self.root / "meta" / "info.json"
+        layout = info.get("dexman", {}).get("layout", 1 if "dexman" in info else None)
+        nd = [k for k, f in info["features"].items() if len(f.get("shape", [1])) > 1
+              and f.get("dtype") not in ("video", "image")]  # fmt: skip
+        if info.get("total_episodes") and (layout == 1 or (layout is None and nd)):
+            raise DatasetError(
+                f"{path}: written in dexman's dataset layout 1 (poses as 4×4 matrices, "
+                f"features of several dimensions: {', '.join(nd) or 'none'}; no camera views); "
+                f"this version appends to layout {LAYOUT} only: curate into a new folder"
+            )
         if abs(float(info["fps"]) - self.fps) > 1e-9:
             raise DatasetError(f"{path}: fps {info['fps']}, appending {self.fps}")
         self.info = info
@@ -308,10 +325,14 @@ class DatasetWriter:
     def _remove_uncommitted(self, nxt: tuple[int, int]) -> None:
         """Removes the files an interrupted append left at and after ``nxt``."""
         idx = nxt
+        keys = _video_keys(self.info) if self.info else []
         while True:
             paths = [
                 self.root / t.format(chunk_index=idx[0], file_index=idx[1])
                 for t in (DATA_PATH, EPISODES_PATH)
+            ] + [
+                self.root / VIDEO_PATH.format(video_key=k, chunk_index=idx[0], file_index=idx[1])
+                for k in keys
             ]
             if not any(p.exists() for p in paths):
                 return
@@ -352,9 +373,9 @@ class DatasetWriter:
         if not episodes:
             return []
         prepared = [self._prepare(e) for e in episodes]
-        features = self._features(prepared[0][0], names or {})
-        for arrays, _ in prepared[1:]:
-            self._same_features(features, self._features(arrays, names or {}), "episodes")
+        features = self._features(prepared[0][0], names or {}, prepared[0][1].videos)
+        for arrays, e in prepared[1:]:
+            self._same_features(features, self._features(arrays, names or {}, e.videos), "episodes")
         with dataset_lock(self.root, self.lock_timeout):
             nxt = self._committed()
             self._remove_uncommitted(nxt)
@@ -385,11 +406,25 @@ class DatasetWriter:
             if k in INDEX_COLUMNS:
                 raise InvalidInputError(f"frames[{k!r}]: the writer fills in {k}")
             a = np.asarray(v)
+            if a.ndim > 2:
+                # LeRobot reads a feature of shape (a, b) as a 2-D array, which a flat list
+                # in the file does not match: features are 1-D, as dexman.features makes them.
+                raise InvalidInputError(
+                    f"frames[{k!r}]: (L, {', '.join(map(str, a.shape[1:]))}) per frame; "
+                    "features are 1-D per frame (flatten it, with a name per value)"
+                )
             if a.dtype.kind == "f":
                 a = a.astype(np.float32)
                 if not np.isfinite(a).all():
                     raise InvalidInputError(f"frames[{k!r}]: contains NaN or inf")
             arrays[k] = a
+        for k, v in e.videos.items():
+            if v.dtype != np.uint8 or v.ndim != 4 or v.shape[-1] != 3 or len(v) != L:
+                raise InvalidInputError(
+                    f"videos[{k!r}]: expected ({L}, H, W, 3) uint8, got {v.shape} {v.dtype}"
+                )
+            if k in arrays:
+                raise InvalidInputError(f"videos[{k!r}]: also a frame feature")
         try:
             json.dumps(e.metadata)
         except (TypeError, ValueError) as exc:
@@ -397,11 +432,16 @@ class DatasetWriter:
         return arrays, e
 
     @staticmethod
-    def _features(arrays: dict[str, np.ndarray], names: dict[str, list[str]]) -> dict:
-        return {
+    def _features(arrays: dict[str, np.ndarray], names: dict[str, list[str]],
+                  videos: dict[str, np.ndarray] | None = None) -> dict:  # fmt: skip
+        out = {
             k: {"dtype": str(a.dtype), "shape": list(a.shape[1:]) or [1], "names": names.get(k)}
             for k, a in arrays.items()
         }
+        for k, v in (videos or {}).items():
+            out[k] = {"dtype": "video", "shape": list(v.shape[1:]),
+                      "names": ["height", "width", "channels"]}  # fmt: skip
+        return out
 
     @staticmethod
     def _same_features(known: dict, new: dict, what: str) -> None:
@@ -420,11 +460,15 @@ class DatasetWriter:
         """Writes the episodes' files from file index ``nxt`` on; ``info.json`` last."""
         import pyarrow as pa
 
+        from dexman.cameras import encode_mp4
+
         info = self.info or {}
         ep0, start = int(info.get("total_episodes", 0)), int(info.get("total_frames", 0))
         tasks = self._tasks() if info else {}
         n_tasks = len(tasks)
         stats = _read_json(self.root / "meta" / "stats.json", "stats") if info else {}
+        video_keys = sorted(prepared[0][1].videos)
+        video_info = {}
         groups: list[list] = [[]]
         size = 0
         for arrays, e in prepared:
@@ -437,6 +481,7 @@ class DatasetWriter:
         written, idx = [], nxt
         for group in groups:
             tables, rows = [], []
+            file_frames = 0  # frames before this episode in the group's video files
             for arrays, e in group:
                 ep, L = ep0 + len(written), len(next(iter(arrays.values())))
                 task_index = tasks.setdefault(e.task, len(tasks))
@@ -447,7 +492,7 @@ class DatasetWriter:
                 cols["index"] = pa.array(np.arange(start, start + L, dtype=np.int64))
                 cols["task_index"] = pa.array(np.full(L, task_index, np.int64))
                 tables.append(pa.table(cols))
-                rows.append({
+                row = {
                     "episode_index": ep,
                     "tasks": [e.task],
                     "length": L,
@@ -455,19 +500,31 @@ class DatasetWriter:
                     "data/file_index": idx[1],
                     "dataset_from_index": start,
                     "dataset_to_index": start + L,
-                    "from_timestamp": 0.0,
-                    "to_timestamp": L / self.fps,
                     "meta/episodes/chunk_index": idx[0],
                     "meta/episodes/file_index": idx[1],
                     KEY_COLUMN: key,
                     "meta": json.dumps(e.metadata),
-                })  # fmt: skip
+                }
+                for k in video_keys:
+                    row[f"videos/{k}/chunk_index"] = idx[0]
+                    row[f"videos/{k}/file_index"] = idx[1]
+                    row[f"videos/{k}/from_timestamp"] = file_frames / self.fps
+                    row[f"videos/{k}/to_timestamp"] = (file_frames + L) / self.fps
+                rows.append(row)
                 _update_stats(stats, arrays)
+                _update_image_stats(stats, e.videos)
                 written.append(ep)
                 start += L
+                file_frames += L
             fmt = {"chunk_index": idx[0], "file_index": idx[1]}
+            for k in video_keys:
+                clip = np.concatenate([e.videos[k] for _, e in group])
+                path = self.root / VIDEO_PATH.format(video_key=k, **fmt)
+                atomic_write(
+                    path, lambda p, c=clip, k=k: video_info.__setitem__(
+                        k, encode_mp4(c, p, self.fps)), ".mp4.tmp")  # fmt: skip
             _write_table(pa.concat_tables(tables), self.root / DATA_PATH.format(**fmt))
-            _write_table(_episodes_table(rows), self.root / EPISODES_PATH.format(**fmt))
+            _write_table(_episodes_table(rows, video_keys), self.root / EPISODES_PATH.format(**fmt))
             idx = _next_index(*idx, self.chunks_size)
         if len(tasks) != n_tasks or not info:
             order = sorted(tasks.items(), key=lambda t: t[1])
@@ -476,6 +533,8 @@ class DatasetWriter:
                 self.root / "meta" / "tasks.parquet",
             )
         _write_json(stats, self.root / "meta" / "stats.json", compact=True)
+        for k, vi in video_info.items():
+            features[k]["info"] = vi
         features = {
             **features,
             "timestamp": {"dtype": "float32", "shape": [1], "names": None},
@@ -494,10 +553,10 @@ class DatasetWriter:
             "data_files_size_in_mb": self.max_bytes / 2**20,
             "video_files_size_in_mb": info.get("video_files_size_in_mb", 200.0),
             "data_path": DATA_PATH,
-            "video_path": info.get("video_path"),
+            "video_path": VIDEO_PATH if video_keys else None,
             "splits": {"train": f"0:{total}"},
             "features": features,
-            "dexman": {"next_file": list(idx)},
+            "dexman": {"layout": LAYOUT, "next_file": list(idx)},
         }
         # info.json last: the commit. A reader that finds it finds the rest consistent.
         _write_json(self.info, self.root / "meta" / "info.json")
@@ -513,46 +572,72 @@ class DatasetWriter:
         return dict(cached)
 
 
-def _episodes_table(rows: list[dict]):
+def _episodes_table(rows: list[dict], video_keys=()):
     import pyarrow as pa
 
-    schema = pa.schema([
+    fields = [
         ("episode_index", pa.int64()), ("tasks", pa.list_(pa.string())), ("length", pa.int64()),
         ("data/chunk_index", pa.int64()), ("data/file_index", pa.int64()),
         ("dataset_from_index", pa.int64()), ("dataset_to_index", pa.int64()),
-        ("from_timestamp", pa.float64()), ("to_timestamp", pa.float64()),
         ("meta/episodes/chunk_index", pa.int64()), ("meta/episodes/file_index", pa.int64()),
-        (KEY_COLUMN, pa.string()), ("meta", pa.string()),
-    ])  # fmt: skip
-    return pa.Table.from_pylist(rows, schema=schema)
+    ]  # fmt: skip
+    for k in video_keys:
+        fields += [(f"videos/{k}/chunk_index", pa.int64()), (f"videos/{k}/file_index", pa.int64()),
+                   (f"videos/{k}/from_timestamp", pa.float64()),
+                   (f"videos/{k}/to_timestamp", pa.float64())]  # fmt: skip
+    fields += [(KEY_COLUMN, pa.string()), ("meta", pa.string())]
+    return pa.Table.from_pylist(rows, schema=pa.schema(fields))
+
+
+def _video_keys(info: dict) -> list[str]:
+    return sorted(k for k, f in info["features"].items() if f.get("dtype") == "video")
+
+
+def _merge_stats(stats: dict, key: str, x: np.ndarray, shape=None, count=None) -> None:
+    """Merges the samples ``x (n, d)`` of feature ``key`` into ``stats`` (in place), as
+    LeRobot writes them: ``count``, ``mean``, ``std``, ``min``, ``max`` and the quantiles
+    ``q01``..``q99``, each of ``shape`` (default ``(d,)``). Counts, means, variances, minima
+    and maxima merge exactly; quantiles merge as count-weighted means of each append's (as
+    LeRobot aggregates its per-episode stats). ``count``: what the samples stand for (e.g.
+    images, for their pixels); it weighs the merge."""
+    n = len(x) if count is None else count
+    new = {"mean": x.mean(0), "sq": (x**2).mean(0), "min": x.min(0), "max": x.max(0)}
+    new |= {f"q{round(100 * q):02d}": np.quantile(x, q, axis=0) for q in QUANTILES}
+    s = stats.get(key)
+    if s is not None:
+        c0 = s["count"][0]
+        old = {k: np.ravel(v) for k, v in s.items() if k != "count"}
+        old["sq"] = old["std"] ** 2 + old["mean"] ** 2
+        tot = c0 + n
+        for k in new:
+            if k == "min":
+                new[k] = np.minimum(old[k], new[k])
+            elif k == "max":
+                new[k] = np.maximum(old[k], new[k])
+            elif k in old:
+                new[k] = (old[k] * c0 + new[k] * n) / tot
+        n = tot
+    std = np.sqrt(np.maximum(new.pop("sq") - new["mean"] ** 2, 0))
+    shape = shape or (x.shape[1],)
+    stats[key] = {"count": [int(n)]} | {
+        k: np.reshape(v, shape).tolist() for k, v in (new | {"std": std}).items()
+    }
 
 
 def _update_stats(stats: dict, arrays: dict[str, np.ndarray]) -> None:
-    """Merges the frames' mean, mean of squares, min and max into ``stats`` (in place)."""
+    """Merges an episode's numeric frames into ``stats`` (in place)."""
     for k, a in arrays.items():
-        if a.dtype.kind not in "fiub":
-            continue
-        x = a.reshape(len(a), -1).astype(np.float64)
-        n, m, sq = len(x), x.mean(0), (x**2).mean(0)
-        s = stats.get(k)
-        if s is None:
-            c0, mean, sq0, lo, hi = 0, m * 0, m * 0, x.min(0), x.max(0)
-        else:
-            c0, mean = s["count"][0], np.ravel(s["mean"])
-            # Stats written by another tool may lack the mean of squares: from the std.
-            sq0 = np.ravel(s["sq"]) if "sq" in s else np.ravel(s["std"]) ** 2 + mean**2
-            lo = np.minimum(np.ravel(s["min"]), x.min(0))
-            hi = np.maximum(np.ravel(s["max"]), x.max(0))
-        tot = c0 + n
-        mean, sq0 = (mean * c0 + m * n) / tot, (sq0 * c0 + sq * n) / tot
-        stats[k] = {
-            "count": [tot],
-            "mean": mean.tolist(),
-            "sq": sq0.tolist(),
-            "min": np.asarray(lo).tolist(),
-            "max": np.asarray(hi).tolist(),
-            "std": np.sqrt(np.maximum(sq0 - mean**2, 0)).tolist(),
-        }
+        if a.dtype.kind in "fiub":
+            _merge_stats(stats, k, a.reshape(len(a), -1).astype(np.float64))
+
+
+def _update_image_stats(stats: dict, videos: dict[str, np.ndarray], samples: int = 32) -> None:
+    """Merges per-channel stats of up to ``samples`` evenly spaced frames of each video, in
+    [0, 1] and of shape ``(3, 1, 1)``, as LeRobot computes them for images."""
+    for k, v in videos.items():
+        pick = np.unique(np.linspace(0, len(v) - 1, min(samples, len(v))).round().astype(int))
+        px = v[pick].reshape(-1, 3).astype(np.float64) / 255.0
+        _merge_stats(stats, k, px, shape=(3, 1, 1), count=len(pick))
 
 
 def _column(a: np.ndarray):
@@ -615,7 +700,7 @@ def _read_episodes(root: Path, info: dict) -> list[dict]:
     ]
     if not paths:
         return []
-    rows = _read_tables(paths, _episodes_table([]).schema).to_pylist()
+    rows = _read_tables(paths, _episodes_table([], _video_keys(info)).schema).to_pylist()
     rows = [r for r in rows if r["episode_index"] < info["total_episodes"]]
     return sorted(rows, key=lambda r: r["episode_index"])
 
@@ -663,16 +748,42 @@ class SkillDataset:
         out: dict[str, Any] = {
             name: _numpy(t[name], feat["shape"])[mask]
             for name, feat in self.info["features"].items()
+            if feat["dtype"] != "video"
         }
         out["meta"] = json.loads(e["meta"])
         return out
 
+    def video(self, k: int, key: str) -> np.ndarray:
+        """Episode ``k``'s camera view ``key`` (e.g. ``observation.images.head``), decoded:
+        ``(L, H, W, 3)`` uint8 RGB."""
+        from dexman.cameras import read_mp4
+
+        if key not in _video_keys(self.info):
+            raise InvalidInputError(f"key: {key!r} is not one of {_video_keys(self.info)}")
+        if not 0 <= k < len(self.episodes):
+            raise InvalidInputError(f"episode: {k} not in [0, {len(self.episodes)})")
+        e = self.episodes[k]
+        rel = self.info["video_path"].format(
+            video_key=key,
+            chunk_index=e[f"videos/{key}/chunk_index"],
+            file_index=e[f"videos/{key}/file_index"],
+        )
+        if not (self.root / rel).exists():
+            raise DatasetError(f"{self.root / rel}: missing (dexman inspect --check lists more)")
+        frames = read_mp4(self.root / rel)
+        first = round(e[f"videos/{key}/from_timestamp"] * self.info["fps"])
+        out = frames[first : first + e["length"]]
+        if len(out) != e["length"]:
+            raise DatasetError(f"{rel}: {len(out)} frames of episode {k}, expected {e['length']}")
+        return out
+
     def torch(self):
-        """A ``torch.utils.data.Dataset`` of frames: dicts of tensors by feature."""
+        """A ``torch.utils.data.Dataset`` of frames: dicts of tensors by feature (the camera
+        views are not in it: :meth:`video`, or LeRobot's ``LeRobotDataset``, decode them)."""
         import torch
 
         table = self.to_arrow()
-        feats = self.info["features"]
+        feats = {k: f for k, f in self.info["features"].items() if f["dtype"] != "video"}
         cols = {name: _numpy(table[name], feat["shape"]) for name, feat in feats.items()}
 
         class _Frames(torch.utils.data.Dataset):
@@ -763,7 +874,8 @@ def check(path: str | os.PathLike, deep: bool = True) -> list[str]:
         by_file.setdefault((e["data/chunk_index"], e["data/file_index"]), []).append(e)
     if episodes and at != frames:
         problems.append(f"meta/episodes: {at} frames, info.json's total_frames says {frames}")
-    want = set(info["features"])
+    want = {k for k, f in info["features"].items() if f.get("dtype") != "video"}
+    problems += _check_videos(root, info, episodes, deep)
     for (c, f), eps in sorted(by_file.items()):
         rel = info.get("data_path", DATA_PATH).format(chunk_index=c, file_index=f)
         p = root / rel
@@ -803,11 +915,53 @@ def check(path: str | os.PathLike, deep: bool = True) -> list[str]:
                     f"{lo}..{lo + L - 1} in order"
                 )
     nxt = _next_file(root, info)
-    for template in (DATA_PATH, EPISODES_PATH):
+    templates = [DATA_PATH, EPISODES_PATH]
+    templates += [VIDEO_PATH.replace("{video_key}", k) for k in _video_keys(info)]
+    for template in templates:
         for c, f in _listed(root, template):
             if (c, f) >= nxt:
                 problems.append(
                     f"{template.format(chunk_index=c, file_index=f)}: left by an append that "
                     "did not finish (the next append removes it)"
+                )
+    return problems
+
+
+def _check_videos(root: Path, info: dict, episodes: list[dict], deep: bool) -> list[str]:
+    """Every episode's video files exist and, read (with ``deep``: decoded), hold its
+    frames."""
+    keys = _video_keys(info)
+    if not keys:
+        return []
+    if not info.get("video_path"):
+        return [f"meta/info.json: video features {keys} but no video_path"]
+    import av
+
+    problems, frames = [], {}
+    for e in episodes:
+        for k in keys:
+            try:
+                c, f = e[f"videos/{k}/chunk_index"], e[f"videos/{k}/file_index"]
+                end = round(e[f"videos/{k}/to_timestamp"] * info["fps"])
+            except (KeyError, TypeError):
+                problems.append(f"episode {e['episode_index']}: no video file of {k} listed")
+                continue
+            rel = info["video_path"].format(video_key=k, chunk_index=c, file_index=f)
+            if rel not in frames:
+                try:
+                    with av.open(str(root / rel)) as v:
+                        n = v.streams.video[0].frames
+                        if deep or not n:
+                            n = sum(1 for _ in v.decode(video=0))
+                    frames[rel] = n
+                except FileNotFoundError:
+                    frames[rel] = None
+                    problems.append(f"{rel}: missing")
+                except (OSError, av.FFmpegError, IndexError) as exc:
+                    frames[rel] = None
+                    problems.append(f"{rel}: unreadable ({exc})")
+            if frames[rel] is not None and frames[rel] < end:
+                problems.append(
+                    f"{rel}: {frames[rel]} frames, episode {e['episode_index']} needs {end}"
                 )
     return problems

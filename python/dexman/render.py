@@ -113,6 +113,10 @@ def render_episode(
     cam = meta.get("camera")
     q = ep["observation.state"]
     poses = ep["observation.object_pose"]
+    if poses.ndim == 2:  # position + quaternion per object (dexman.features)
+        from dexman.features import poses4x4
+
+        poses = poses4x4(poses.reshape(len(poses), -1, 7))
     if cam:
         K, T_world_cam = np.array(cam["K"]), np.array(cam["T_world_cam"])
         H, W = cam["height"], cam["width"]
