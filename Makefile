@@ -17,11 +17,21 @@ $(PY):
 # lerobot-dataset imports torchvision (for image transforms) without declaring it, and every
 # torchvision release pins one torch minor: installed without its dependencies, so that pip
 # keeps the torch the project resolved instead of downloading another. Its transforms are
-# pure Python and work on the newer torch.
+# pure Python and work on the newer torch. LeRobot decodes video features with torchcodec,
+# which loads FFmpeg's shared libraries from the system: installed from Debian when missing
+# (as root); without them the tests that decode through LeRobot say so and skip.
 TORCHVISION ?= torchvision==0.29.2
+TORCHCODEC ?= torchcodec==0.17.0
+FFMPEG_LIBS ?= libavcodec59 libavformat59 libavutil57 libswscale6 libswresample4 libavdevice59 libavfilter8
 $(STAMP): $(PY) $(SOURCES)
 	$(PY) -m pip install --quiet -e '.[dev]'
-	$(PY) -m pip install --quiet --no-deps '$(TORCHVISION)'
+	$(PY) -m pip install --quiet --no-deps '$(TORCHVISION)' '$(TORCHCODEC)'
+	@$(PY) -c "import torchcodec.decoders" 2>/dev/null || { \
+		if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
+			(apt-get install -y -qq --no-install-recommends $(FFMPEG_LIBS) >/dev/null 2>&1 || \
+			 { apt-get update -qq >/dev/null 2>&1 && apt-get install -y -qq --no-install-recommends $(FFMPEG_LIBS) >/dev/null 2>&1; }) || \
+			echo "note: FFmpeg's libraries could not be installed; LeRobot video decoding is skipped"; \
+		else echo "note: no FFmpeg libraries for torchcodec; LeRobot video decoding is skipped"; fi; }
 	@touch $(STAMP) $(STAMP_RUNTIME)
 
 $(STAMP_RUNTIME): $(PY) $(SOURCES)

@@ -1,6 +1,9 @@
 """Dataset scale: what an append costs as the dataset grows, and the time to write and to read
 back every episode, for dexman's writer and LeRobot's own (``LeRobotDataset``) side by side.
 
+Also the cost of an episode's two camera views (render and H.264 encode, and the bytes), at
+the default 96×128 and at 224×224.
+
 Each episode has 60 frames of 174 float32 values (a 58-D state, velocity and action), as
 curated skills do. Episodes are appended one at a time, as ``dexman curate`` appends a demo's
 rollouts; the cost of an append at N episodes is the median (and the mean) over the 40 appends
@@ -112,6 +115,43 @@ def bench_lerobot(root: Path, total: int) -> dict | None:
     return {"costs": costs, "means": means, "write_s": wall, "read_s": read}
 
 
+def bench_views(size: tuple[int, int], frames: int = FRAMES) -> dict:
+    """Renders and encodes one episode's two camera views at ``size`` (H, W): the robot
+    moving its arms over a box on the table, as curated episodes show it."""
+    import trimesh
+
+    from dexman import cameras
+    from dexman import robot as robot_mod
+
+    robot = robot_mod.load(robot_mod.DEFAULT_ROBOT)
+    box = trimesh.creation.box(extents=(0.06, 0.2, 0.08))
+    table = {"size": [0.8, 1.2], "thickness": 0.04, "center": [0.45, 0.0], "height": 0.75}
+    scene = cameras.Scene(robot, box.vertices, box.faces, table)
+    meta = {"robot_base": np.eye(4).tolist(), "camera": None}
+    views = cameras.episode_cameras(meta, robot, *size)
+    rng = np.random.default_rng(0)
+    q0 = robot.neutral()
+    q = q0 + 0.3 * np.sin(np.linspace(0, 3, frames))[:, None] * rng.uniform(-1, 1, robot.dof)
+    q = np.clip(q, robot.limits[:, 0], robot.limits[:, 1])
+    poses = np.tile(np.eye(4), (frames, 1, 1, 1))
+    poses[:, 0, :3, 3] = [0.4, 0.0, 0.79]
+    out = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for name, cam in views.items():
+            t0 = time.perf_counter()
+            clip = cameras.render(scene, cam, q, poses)
+            t1 = time.perf_counter()
+            cameras.encode_mp4(clip, Path(tmp) / f"{name}.mp4", FPS)
+            t2 = time.perf_counter()
+            out[name] = (t1 - t0, t2 - t1, (Path(tmp) / f"{name}.mp4").stat().st_size)
+    h, w = size
+    return {
+        f"views_{h}x{w}_render_s_per_episode": sum(v[0] for v in out.values()),
+        f"views_{h}x{w}_encode_s_per_episode": sum(v[1] for v in out.values()),
+        f"views_{h}x{w}_video_bytes_per_episode": sum(v[2] for v in out.values()),
+    }
+
+
 def run(quick: bool) -> dict:
     tmp = Path(tempfile.mkdtemp(prefix="dexman-bench-datasets-"))
     try:
@@ -120,6 +160,8 @@ def run(quick: bool) -> dict:
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     out = {"episode_frames": FRAMES, "floats_per_frame": 3 * DIM}
+    for size in ((96, 128), (224, 224)):  # two camera views of one 60-frame episode
+        out |= bench_views(size)
     for m, c in ours["costs"].items():
         out[f"dexman_append_ms_at_{m}"] = 1e3 * c
         out[f"dexman_append_mean_ms_at_{m}"] = 1e3 * ours["means"][m]

@@ -137,6 +137,12 @@ def _curate(args) -> int:
     from dexman import curate
 
     cfg = _config(args, curate.PRESETS, curate.CurateConfig)
+    names = () if args.cameras == "none" else tuple(n for n in args.cameras.split(",") if n)
+    try:
+        h, w = (int(v) for v in args.image_size.lower().split("x"))
+    except ValueError as exc:
+        raise DexmanError(f"--image-size: HEIGHTxWIDTH, got {args.image_size!r}") from exc
+    cameras = curate.CameraConfig(names, h, w)
     try:
         report = curate.curate(
             args.videos,
@@ -147,6 +153,7 @@ def _curate(args) -> int:
             address=args.address,
             resume=args.resume,
             work=args.work,
+            cameras=cameras,
         )
     except KeyboardInterrupt:
         print(
@@ -222,6 +229,12 @@ def main(argv: list[str] | None = None) -> int:
     c.add_argument("--address", help="a Ray cluster's address (default: a local Ray)")
     c.add_argument("--resume", action=argparse.BooleanOptionalAction, default=True)
     c.add_argument("--work", help="the stage cache (default: OUT/.work)")
+    c.add_argument(
+        "--cameras",
+        default="third_person,head",
+        help="the camera views of every episode, comma-separated, or none",
+    )
+    c.add_argument("--image-size", default="96x128", help="HEIGHTxWIDTH of the views, pixels")
     c.set_defaults(run=_curate)
     i = sub.add_parser("inspect", help="what a skill dataset holds")
     i.add_argument("dataset")

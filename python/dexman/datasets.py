@@ -527,11 +527,7 @@ class DatasetWriter:
             _write_table(_episodes_table(rows, video_keys), self.root / EPISODES_PATH.format(**fmt))
             idx = _next_index(*idx, self.chunks_size)
         if len(tasks) != n_tasks or not info:
-            order = sorted(tasks.items(), key=lambda t: t[1])
-            _write_table(
-                pa.table({"task": [t for t, _ in order], "task_index": [i for _, i in order]}),
-                self.root / "meta" / "tasks.parquet",
-            )
+            _write_table(_tasks_table(tasks), self.root / "meta" / "tasks.parquet")
         _write_json(stats, self.root / "meta" / "stats.json", compact=True)
         for k, vi in video_info.items():
             features[k]["info"] = vi
@@ -587,6 +583,29 @@ def _episodes_table(rows: list[dict], video_keys=()):
                    (f"videos/{k}/to_timestamp", pa.float64())]  # fmt: skip
     fields += [(KEY_COLUMN, pa.string()), ("meta", pa.string())]
     return pa.Table.from_pylist(rows, schema=pa.schema(fields))
+
+
+def _tasks_table(tasks: dict[str, int]):
+    """``meta/tasks.parquet`` as LeRobot writes it (with pandas): ``task_index`` by the task
+    string, which is the table's pandas index, so LeRobot's ``tasks.iloc[i].name`` is the
+    task."""
+    import pyarrow as pa
+
+    order = sorted(tasks.items(), key=lambda t: t[1])
+    pandas_meta = {
+        "index_columns": ["task"],
+        "column_indexes": [],
+        "columns": [
+            {"name": "task_index", "field_name": "task_index", "pandas_type": "int64",
+             "numpy_type": "int64", "metadata": None},
+            {"name": "task", "field_name": "task", "pandas_type": "unicode",
+             "numpy_type": "object", "metadata": None},
+        ],
+        "creator": {"library": "pyarrow", "version": pa.__version__},
+        "pandas_version": "2.2.0",
+    }  # fmt: skip
+    table = pa.table({"task_index": [i for _, i in order], "task": [t for t, _ in order]})
+    return table.replace_schema_metadata({"pandas": json.dumps(pandas_meta)})
 
 
 def _video_keys(info: dict) -> list[str]:

@@ -121,6 +121,9 @@ def write(out: Path, videos: Path, cfg_hash: str, names: list[str], rows: list[d
         with dataset_lock(out):
             merged = _merged(out / "report.json", report, last)
             atomic_write(out / "report.json", lambda p: p.write_text(json.dumps(merged, indent=2)))
+            if (out / "meta" / "info.json").exists():
+                card = dataset_card(out, merged)
+                atomic_write(out / "README.md", lambda p: p.write_text(card))
     except Exception as exc:  # the report is a summary: its loss must not hide the run
         log(f"could not write the report in {out}: {exc}")
     log(summary_table(rows))
@@ -145,3 +148,83 @@ def _merged(path: Path, report: dict, last: str) -> dict:
         "episodes": sum(r.get("episodes", 0) for r in rows),
         "rows": rows,
     }
+
+
+FEATURE_TEXT = {
+    "observation.state": "joint positions, rad",
+    "observation.velocity": "joint velocities, rad/s",
+    "action": "PD joint targets, rad",
+    "observation.object_pose": "object pose, world frame: x, y, z (m), qw, qx, qy, qz",
+    "observation.wrist_pose": "wrist poses, world frame: x, y, z (m), qw, qx, qy, qz",
+    "observation.keypoints": "robot hand keypoints, world frame, m",
+    "reference.q": "retargeted joint positions at the episode's frames, rad",
+    "reference.object_pose": "the demo's object pose, as observation.object_pose",
+    "reference.human_keypoints": "the human's hand keypoints, world frame, m",
+    "reference.human_valid": "whether each hand was seen",
+    "next.reward": "step reward",
+    "next.done": "true at the episode's last frame",
+    "observation.images.third_person": "the demo's camera, rendered",
+    "observation.images.head": "the robot's head camera, rendered",
+}
+
+
+def dataset_card(out: Path, merged: dict) -> str:
+    """The dataset's ``README.md``: what it holds (the summary table of every demo), the robot,
+    the features and how to load it."""
+    info = json.loads((out / "meta" / "info.json").read_text())
+    feats = info["features"]
+    rows = []
+    for name, f in feats.items():
+        if name in ("timestamp", "frame_index", "episode_index", "index", "task_index"):
+            continue
+        text = FEATURE_TEXT.get(name, "reward term" if name.startswith("reward.") else "")
+        rows.append(f"| `{name}` | {f['dtype']} | {tuple(f['shape'])} | {text} |")
+    cams = [k for k, f in feats.items() if f["dtype"] == "video"]
+    fps = f"{info['fps']:g}"
+    delta = "{'action': [t / " + fps + " for t in range(16)]}"
+    return f"""---
+tags: [LeRobot, robotics, dexterous-manipulation, bimanual, dexman]
+---
+# {out.name}
+
+Bimanual dexterous skills of a {info.get("robot_type")} robot (Unitree G1 with two Shadow
+hands) in simulation, learnt from human demonstrations and curated by dexman: every episode
+is a successful rollout of a policy that tracks its demo.
+
+- **{info["total_episodes"]} episodes**, {info["total_frames"]} frames at {info["fps"]:g} fps,
+  {info["total_tasks"]} task(s); LeRobot dataset format {info["codebase_version"]}.
+- Camera views: {", ".join(f"`{c}`" for c in cams) or "none"}.
+
+## Demos
+
+```
+{summary_table(merged["rows"])}
+```
+
+## Features
+
+Every feature is 1-D, with a name per value in `meta/info.json`. Poses are position and
+quaternion (scalar first, kept on one hemisphere within an episode). `meta/stats.json` has
+per-feature count, mean, std, min, max and the 1/10/50/90/99 % quantiles (images per channel,
+in [0, 1]). Each episode's metadata (`meta/episodes/`, column `meta`, JSON) holds its demo,
+the object mesh under `assets/`, the tracking errors E_t (m) and E_r (rad), the camera, the
+config hash and the seed.
+
+| feature | dtype | shape | what |
+|---|---|---|---|
+{chr(10).join(rows)}
+
+## Loading
+
+```python
+from lerobot.datasets.lerobot_dataset import LeRobotDataset  # or ledataset.datasets...
+ds = LeRobotDataset("local/{out.name}", root="{out.resolve()}",
+                    delta_timestamps={delta})
+
+from dexman import datasets                                 # numpy, Arrow, torch views
+ds = datasets.load("{out.resolve()}")
+
+import datasets as hf                                       # the frames, without videos
+hf.load_dataset("parquet", data_files="{out.resolve()}/data/*/*.parquet", split="train")
+```
+"""
