@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
 import time
 from pathlib import Path
@@ -282,6 +283,8 @@ def main(argv: list[str] | None = None) -> int:
     )
     e.set_defaults(run=_evaluate)
     args = ap.parse_args(argv)
+    if argv is None and hasattr(signal, "SIGPIPE"):  # `dexman inspect ds | head` ends quietly
+        signal.signal(signal.SIGPIPE, signal.SIG_DFL)
     try:
         return args.run(args)
     except DexmanError as exc:
