@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from dexman import cli, curate, datasets, executors, sources
+from dexman import cli, curate, datasets, executors, features, sources
 from dexman.sources import synthetic
 
 pytestmark = pytest.mark.slow
@@ -435,8 +435,10 @@ def _check_all_there(out: Path, evaluations: dict, digests: set) -> None:
         assert (d, r) not in seen
         seen[(d, r)] = k
         want = evaluations[d].episodes[r]
-        for name in ("action", "observation.state", "observation.object_pose"):
+        for name in ("action", "observation.state"):
             np.testing.assert_allclose(e[name], want[name].astype(np.float32), err_msg=name)
+        poses = features.poses4x4(e["observation.object_pose"].reshape(len(e["action"]), -1, 7))
+        np.testing.assert_allclose(poses, want["observation.object_pose"], atol=1e-5)
     assert set(seen) == {(d, r) for d in digests for r in range(len(evaluations[d].episodes))}
     report = json.loads((out / "report.json").read_text())
     assert {r["digest"] for r in report["rows"]} == digests and len(report["runs"]) == len(digests)
