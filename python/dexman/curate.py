@@ -95,12 +95,14 @@ def process_demo(
     threads: int | None = None,
     say=print,
     digest: str = "",
+    progress=None,
 ) -> DemoResult:
     """Runs (or resumes from the cache in ``work``) every stage of the demo at ``path`` (a
     folder, video or mocap npz) named ``name``, with ``config`` (:meth:`CurateConfig.to_dict`)
     and ``threads`` Rust and torch threads (default: all cores); ``say`` gets one line per
     stage. Errors of the demo or of a stage (a full disk included) are caught and returned in
-    ``DemoResult.error``. ``digest`` is recorded in the result."""
+    ``DemoResult.error``. ``digest`` is recorded in the result. ``progress(stage, done,
+    total)`` is called as a long stage goes (see :class:`dexman.stages.Context`)."""
     import torch
 
     from dexman import geom
@@ -121,6 +123,8 @@ def process_demo(
             art = _cached(stage, wd)
             cached = art is not None
             if not cached:
+                if progress is not None:
+                    progress(stage.name, 0, 0)  # the stage starts; its total is not known yet
                 _fault(name, stage.name)
                 if stale:  # an input was recomputed: nothing of this stage's folder holds
                     shutil.rmtree(wd / stage.folder, ignore_errors=True)
@@ -128,6 +132,8 @@ def process_demo(
                     (wd / f"{later.name}.done.json").unlink(missing_ok=True)
                 stale = True
                 ctx = Context(demo, cfg, wd / stage.folder, say)
+                if progress is not None:
+                    ctx.progress = lambda d, t, s=stage.name: progress(s, d, t)
                 stage.run(ctx, *(artifacts[i] for i in stage.inputs)).save(ctx.directory)
                 art = stage.artifact.load(ctx.directory)
                 secs = time.perf_counter() - t0
@@ -332,7 +338,9 @@ def curate(
     n_workers = max(1, min(len(todo), workers or max(1, cores // 2)))
     threads = max(1, cores // n_workers)
     bar = report_mod.progress(len(jobs), len(rows))
-    emit = bar.write if bar is not None and not bar.disable else log
+    live_terminal = bar is not None and not bar.disable
+    emit = bar.write if live_terminal else log
+    live = report_mod.LiveLines(live_terminal)
 
     def finish(res: DemoResult) -> None:
         nonlocal writer
@@ -349,18 +357,20 @@ def curate(
                 emit(f"{res.demo}: {res.error}")
         metrics = res.evaluation.metrics if res.evaluation is not None else {}
         rows.append(report_mod.row(res, metrics, len(written)))
+        live.close(res.demo)
         if bar:
             bar.update(1)
 
     interrupted = False
     try:
         if executor == "local":
-            run_local(todo, n_workers, threads, emit, finish)
+            run_local(todo, n_workers, threads, emit, finish, live.update)
         else:
             run_ray(todo, n_workers, threads, address, emit, finish)
     except KeyboardInterrupt:
         interrupted = True
     finally:
+        live.close_all()
         if bar:
             bar.close()
     names = [j["name"] for j in jobs]

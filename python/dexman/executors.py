@@ -42,13 +42,22 @@ def _worker(path, name, work, config, threads, conn, parent, digest="") -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C
     _stop_with_parent(parent)
 
-    def say(line: str) -> None:
+    def say(line) -> None:
         try:
             conn.send(line)
         except OSError:  # the parent is gone: nobody waits for this demo any more
             os._exit(1)
 
-    res = process_demo(path, name, work, config, threads, say=say, digest=digest)
+    last = [0.0]
+
+    def progress(stage: str, done: int, total: int) -> None:
+        now = time.monotonic()
+        if done >= total or now - last[0] > 0.5:  # a few updates a second at most
+            last[0] = now
+            say(("progress", stage, done, total))
+
+    res = process_demo(path, name, work, config, threads, say=say, digest=digest,
+                       progress=progress)  # fmt: skip
     try:
         _fault(name, "result")
         atomic_write(Path(work) / "result.pkl", lambda p: p.write_bytes(pickle.dumps(res)))
@@ -61,8 +70,9 @@ def _worker(path, name, work, config, threads, conn, parent, digest="") -> None:
     conn.close()
 
 
-def _drain(conn, emit, results: list | None = None) -> bool:
-    """Emits every line waiting on ``conn`` (a result sent instead of a line goes to
+def _drain(conn, emit, results: list | None = None, progress=None) -> bool:
+    """Emits every line waiting on ``conn`` (progress ``("progress", stage, done, total)``
+    goes to ``progress(stage, done, total)``, a result sent instead of a line to
     ``results``); False once its worker's end is closed.
 
     A worker killed in the middle of a send leaves a partial message: that reads as the
@@ -72,6 +82,9 @@ def _drain(conn, emit, results: list | None = None) -> bool:
             msg = conn.recv()
             if isinstance(msg, str):
                 emit(msg)
+            elif isinstance(msg, tuple) and msg and msg[0] == "progress":
+                if progress is not None:
+                    progress(*msg[1:])
             elif results is not None:
                 results.append(msg)
         return True
@@ -94,13 +107,14 @@ def _dead(job: dict, why: str):
     )
 
 
-def run_local(jobs, workers: int, threads: int, emit, finish) -> None:
+def run_local(jobs, workers: int, threads: int, emit, finish, progress=None) -> None:
     """One process per demo (so a crash takes only its demo), ``workers`` at a time.
 
     Each worker has a pipe of its own for its progress lines. A queue shared by all
     workers would not do: a worker killed halfway through writing a line leaves a partial
     message in the shared pipe, and the parent's next read waits for its rest forever
-    (the other workers keep the pipe open)."""
+    (the other workers keep the pipe open). ``progress(name, stage, done, total)`` gets the
+    workers' progress as their long stages go."""
     ctx = mp.get_context("spawn")
     todo = list(jobs)
     running: dict[str, list] = {}  # name -> [process, pipe end or None, job, sent results]
@@ -124,13 +138,14 @@ def run_local(jobs, workers: int, threads: int, emit, finish) -> None:
             mp.connection.wait(waits, timeout=0.5)
             for name, entry in list(running.items()):
                 p, conn, job, sent = entry
-                if conn is not None and not _drain(conn, emit, sent):
+                tell = None if progress is None else (lambda *a, n=name: progress(n, *a))
+                if conn is not None and not _drain(conn, emit, sent, tell):
                     entry[1] = conn = None
                 if p.is_alive():
                     continue
                 p.join()
                 if conn is not None:
-                    _drain(conn, emit, sent)
+                    _drain(conn, emit, sent, tell)
                     conn.close()
                 del running[name]
                 res_path = Path(job["work"]) / "result.pkl"

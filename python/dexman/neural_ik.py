@@ -6,6 +6,11 @@ Coupled joints: J1 and J2 of the index, middle, ring and little fingers share on
 real Shadow hand; samples draw them equal and the network predicts one value for both, so the
 hand has 18 independent finger values (22 joints).
 
+A fingertip in the wrist frame moves with its own finger's joints only, so the network's
+weights are block-diagonal, one block per finger (:func:`_net`): five small problems (3
+coordinates to 3-5 values) instead of one of 15 to 18, which reach the same fingertip error
+with a tenth of the samples and training. ``per_finger=False`` gives the dense network.
+
 Training is deterministic for a seed on a given machine and thread count, and is cached:
 :meth:`NeuralIK.load_or_train` keeps
 the weights under ``$DEXMAN_CACHE_DIR`` (default ``~/.cache/dexman``) keyed by the robot
@@ -15,6 +20,7 @@ description, the hand and the configuration, so it runs once per machine.
 from __future__ import annotations
 
 import hashlib
+import itertools
 import json
 import os
 import time
@@ -42,14 +48,17 @@ class NeuralIKConfig:
     """Network and training settings (the paper fixes the depth: five linear layers)."""
 
     hidden: tuple[int, ...] = (256, 256, 256, 256)
-    samples: int = 200_000
+    """Hidden widths (of the whole network; each finger's block gets a quarter)."""
+    samples: int = 100_000
     """FK samples drawn uniformly within the joint limits (10% held out)."""
-    epochs: int = 40
+    epochs: int = 10
     batch_size: int = 1024
-    lr: float = 2e-3
+    lr: float = 3e-3
     seed: int = 0
     threads: int = 2
     """torch threads while training (fixed, so that training is reproducible)."""
+    per_finger: bool = True
+    """Block-diagonal weights, one block per finger (see :func:`_net`)."""
 
     def __post_init__(self) -> None:
         if len(self.hidden) != 4 or any(int(h) <= 0 for h in self.hidden):
@@ -165,7 +174,7 @@ class NeuralIK:
             }
             xt = torch.tensor((x - stats["x_mean"]) / stats["x_std"], dtype=torch.float32)
             yt = torch.tensor((y - stats["y_mean"]) / stats["y_std"], dtype=torch.float32)
-            net = _mlp(xt.shape[1], config.hidden, yt.shape[1])
+            net = _net(robot, side, config)
             opt = torch.optim.Adam(net.parameters(), lr=config.lr)
             steps = config.epochs * ((len(xt) - n_val + config.batch_size - 1) // config.batch_size)
             sched = torch.optim.lr_scheduler.OneCycleLR(opt, config.lr, total_steps=steps)
@@ -248,13 +257,14 @@ class NeuralIK:
         import torch
 
         blob = torch.load(Path(path), map_location="cpu", weights_only=True)
-        config = NeuralIKConfig(**{**blob["config"], "hidden": tuple(blob["config"]["hidden"])})
+        saved = {"per_finger": False, **blob["config"]}  # saved before per_finger existed
+        config = NeuralIKConfig(**{**saved, "hidden": tuple(saved["hidden"])})
         side = blob["side"]
         names = [robot.joint_names[j] for j in robot.finger_joints(side)]
         if names != blob["joint_names"]:
             raise InvalidInputError(f"{path}: trained for other finger joints than this robot's")
         stats = {k: np.asarray(v) for k, v in blob["stats"].items()}
-        net = _mlp(len(stats["x_mean"]), config.hidden, len(stats["y_mean"]))
+        net = _net(robot, side, config)
         net.load_state_dict(blob["state_dict"])
         net.eval()
         return cls(robot, side, net, stats, config, blob["report"])
@@ -281,6 +291,34 @@ class NeuralIK:
         return model
 
 
+FINGERS = ("TH", "FF", "MF", "RF", "LF")
+"""The Shadow hand's fingers, in the fingertips' order (thumb to little finger)."""
+
+
+def _finger_blocks(robot: Robot, side: str) -> list[list[int]] | None:
+    """Per fingertip (thumb to little), the network outputs (free finger values) that move
+    it; None when the joint names do not say (a hand other than the Shadow hand's)."""
+    layout = _Layout.of(robot, side)
+    names = [robot.joint_names[layout.joints[i]] for i in layout.free]
+    blocks = [[k for k, n in enumerate(names) if f"_{f}J" in n] for f in FINGERS]
+    if sorted(k for b in blocks for k in b) != list(range(len(names))) or not all(blocks):
+        return None
+    return blocks
+
+
+def _net(robot: Robot, side: str, config: NeuralIKConfig):
+    """The network: five linear layers from the 15 fingertip coordinates to the hand's free
+    finger values. With ``config.per_finger`` (and a hand whose joints say which finger they
+    move) its weights are block-diagonal, one block per finger: a fingertip in the wrist frame
+    depends only on its own finger's joints, so each block maps 3 coordinates to that finger's
+    values, with ``hidden / 4`` units."""
+    n_out = len(_Layout.of(robot, side).free)
+    blocks = _finger_blocks(robot, side) if config.per_finger else None
+    if blocks is None:
+        return _mlp(15, config.hidden, n_out)
+    return _block_mlp(blocks, tuple(max(8, h // 4) for h in config.hidden))
+
+
 def _mlp(n_in: int, hidden: tuple[int, ...], n_out: int):
     import torch
 
@@ -291,3 +329,48 @@ def _mlp(n_in: int, hidden: tuple[int, ...], n_out: int):
         width = h
     layers.append(torch.nn.Linear(width, n_out))
     return torch.nn.Sequential(*layers)
+
+
+def _block_mlp_class():
+    import torch
+
+    class BlockMLP(torch.nn.Module):
+        """Five linear layers with block-diagonal weights, as one batched matrix product per
+        layer: fingertip ``f`` (inputs ``3f..3f+2``) to the outputs ``blocks[f]``."""
+
+        def __init__(self, blocks: list[list[int]], hidden: tuple[int, ...]) -> None:
+            super().__init__()
+            F, k = len(blocks), max(len(b) for b in blocks)
+            widths = [3, *hidden, k]
+            self.weights = torch.nn.ParameterList()
+            self.biases = torch.nn.ParameterList()
+            for n_in, n_out in itertools.pairwise(widths):
+                bound = 1.0 / np.sqrt(n_in)  # as torch.nn.Linear initialises
+                self.weights.append(
+                    torch.nn.Parameter(torch.empty(F, n_in, n_out).uniform_(-bound, bound))
+                )
+                self.biases.append(
+                    torch.nn.Parameter(torch.empty(F, 1, n_out).uniform_(-bound, bound))
+                )
+            # Output k of the network is slot (f, j) of the padded last layer.
+            slot = np.zeros(sum(len(b) for b in blocks), dtype=np.int64)
+            for f, b in enumerate(blocks):
+                for j, out in enumerate(b):
+                    slot[out] = f * k + j
+            self.register_buffer("slot", torch.tensor(slot), persistent=False)
+
+        def forward(self, x):
+            h = x.reshape(len(x), -1, 3).transpose(0, 1)  # (F, N, 3)
+            last = len(self.weights) - 1
+            for i, (W, b) in enumerate(zip(self.weights, self.biases, strict=True)):
+                h = torch.baddbmm(b, h, W)
+                if i < last:
+                    h = torch.nn.functional.elu(h)
+            return h.transpose(0, 1).reshape(len(x), -1)[:, self.slot]
+
+    return BlockMLP
+
+
+def _block_mlp(blocks, hidden):
+    """A :class:`BlockMLP` (its class is made on first use: torch is imported lazily)."""
+    return _block_mlp_class()(blocks, hidden)

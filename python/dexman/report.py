@@ -9,7 +9,7 @@ from pathlib import Path
 
 from dexman._artifacts import atomic_write
 
-__all__ = ["progress", "row", "summary_table", "write"]
+__all__ = ["LiveLines", "progress", "row", "summary_table", "write"]
 
 
 def row(res, metrics: dict, episodes: int) -> dict:
@@ -82,6 +82,44 @@ def run_id() -> str:
 
     stamp = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
     return f"{stamp}-{socket.gethostname()}-{os.getpid()}"
+
+
+class LiveLines:
+    """One live line per running demo in a terminal (below the bar of demos): its stage and,
+    while it trains, the updates done. Disabled (a log) it draws nothing: the plain lines of
+    each stage are the record there."""
+
+    def __init__(self, enabled: bool) -> None:
+        self.enabled = enabled
+        self.bars: dict[str, object] = {}
+        self.slots: dict[str, int] = {}
+
+    def update(self, name: str, stage: str, done: int, total: int) -> None:
+        """``name``'s ``stage`` has ``done`` of ``total`` units (0 of 0: just started)."""
+        if not self.enabled:
+            return
+        from tqdm import tqdm
+
+        bar = self.bars.get(name)
+        if bar is None:
+            slot = min(set(range(1, len(self.slots) + 2)) - set(self.slots.values()))
+            self.slots[name] = slot
+            bar = self.bars[name] = tqdm(file=sys.stderr, position=slot, leave=False,
+                                         unit="update", dynamic_ncols=True)  # fmt: skip
+        bar.set_description_str(f"{name}: {stage}", refresh=False)
+        bar.total = total or None
+        bar.n = done
+        bar.refresh()
+
+    def close(self, name: str) -> None:
+        bar = self.bars.pop(name, None)
+        self.slots.pop(name, None)
+        if bar is not None:
+            bar.close()
+
+    def close_all(self) -> None:
+        for name in list(self.bars):
+            self.close(name)
 
 
 def write(out: Path, videos: Path, cfg_hash: str, names: list[str], rows: list[dict],

@@ -173,10 +173,12 @@ def train(
     *,
     resume: bool = True,
     log=print,
+    progress=None,
 ) -> dict:
     """Trains (or resumes) a residual policy; returns the last log line.
 
-    ``data`` may be ``None`` to resume a run from its own saved task.
+    ``data`` may be ``None`` to resume a run from its own saved task. ``progress(done,
+    total)``, when given, is called after every PPO update.
     """
     run = Path(run_dir)
     run.mkdir(parents=True, exist_ok=True)
@@ -238,6 +240,8 @@ def train(
             if ppo.updates % config.checkpoint_every == 0 or ppo.updates == config.updates:
                 _atomic_torch_save(ppo.state_dict(), ckpt)
                 _curve(run / "log.jsonl", run / "curve.png")
+            if progress is not None:
+                progress(ppo.updates, config.updates)
             sr = "-" if line["success_rate"] is None else f"{line['success_rate']:.2f}"
             log(
                 f"update {ppo.updates}/{config.updates}: reward {line['reward/total']:.3f}, "

@@ -54,6 +54,9 @@ class Context:
     """The folder this stage's artifact is saved in (training writes its run there as it goes,
     so a killed run resumes from its last checkpoint)."""
     log: Callable[[str], None] = field(default=lambda message: None)
+    progress: Callable[[int, int], None] = field(default=lambda done, total: None)
+    """Called as a long stage goes (training: after every update) with its units done and
+    their total."""
 
 
 @dataclass(frozen=True)

@@ -81,5 +81,6 @@ def run(ctx, track: HandObjectTrack, placed: PlacedScene, reference: Reference) 
     from dexman.rl import runs
 
     data = task_data(track, placed=placed, reference=reference)
-    last = runs.train(data, ctx.directory, ctx.config.train, resume=True, log=lambda m: None)
+    last = runs.train(data, ctx.directory, ctx.config.train, resume=True, log=lambda m: None,
+                      progress=ctx.progress)  # fmt: skip
     return TrainedRun(Path(ctx.directory), last)
