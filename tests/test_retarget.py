@@ -56,6 +56,29 @@ def test_network_learns_the_hand(g1, nets):
         assert np.all(out >= lim[:, 0]) and np.all(out <= lim[:, 1])
 
 
+def test_each_finger_block_answers_to_its_own_fingertip(g1, nets):
+    """The block-diagonal network: moving one fingertip changes only that finger's joints."""
+    from dexman.neural_ik import FINGERS
+
+    rng = np.random.default_rng(1)
+    for side, net in nets.items():
+        tips = NeuralIK._samples(g1, side, 20, rng)[0]
+        names = [g1.joint_names[j] for j in net.joints]
+        for f, finger in enumerate(FINGERS):
+            moved = tips.copy()
+            moved[:, f] += 0.01
+            changed = np.abs(net(moved) - net(tips)).max(axis=0) > 0
+            mine = np.array([f"_{finger}J" in n for n in names])
+            assert not changed[~mine].any(), (side, finger)
+            assert changed[mine].any(), (side, finger)
+
+
+def test_the_dense_network_still_trains(g1):
+    dense = NeuralIK.train(g1, "right", NeuralIKConfig(samples=4000, epochs=2, per_finger=False))
+    assert dense.report["tip_error_mm_mean"] > 0
+    assert not hasattr(dense.net, "slot")  # a plain nn.Sequential
+
+
 def test_training_is_deterministic_and_cached(g1, tmp_path, monkeypatch):
     tiny = NeuralIKConfig(samples=4000, epochs=2, seed=3)
     a = NeuralIK.train(g1, "right", tiny)

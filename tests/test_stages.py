@@ -105,7 +105,7 @@ def test_the_config_hash_is_stable_and_follows_every_setting():
     # The hash names existing stage caches and tags written episodes: it changes only when a
     # setting is added or changed (update it then), never by itself.
     assert cfg.hash() == "696a995c1b83"
-    assert stages.config.PRESETS["demo"].hash() == "615e732d844b"
+    assert stages.config.PRESETS["demo"].hash() == "22bcb304ff17"  # 48 updates
     again = stages.PipelineConfig.from_dict(cfg.to_dict())
     assert again == cfg and again.hash() == cfg.hash()
     for change in ({"seed": 1}, {"rollouts": 3}, {"place": False}, {"robot": "x.xml"},

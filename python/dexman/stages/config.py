@@ -61,6 +61,6 @@ class PipelineConfig:
 PRESETS = {
     "default": PipelineConfig(),
     # The bundled samples in minutes on two cores (``make demo``).
-    "demo": PipelineConfig(train=TrainConfig(num_envs=64, updates=60)),
+    "demo": PipelineConfig(train=TrainConfig(num_envs=64, updates=48)),
 }
 """Named configs (``dexman curate --preset``)."""
