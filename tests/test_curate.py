@@ -525,3 +525,22 @@ def test_a_full_stage_cache_is_named(tmp_path, demo_src, monkeypatch):
     assert rows["full"]["error"] is None and rows["full"]["episodes"] >= 1
     assert "could not be saved" in rows["full"]["note"]
     assert datasets.check(out) == []
+
+
+def test_live_lines_show_each_demos_stage_and_updates(capsys):
+    from dexman import report
+
+    live = report.LiveLines(True)
+    live.update("box", "perceive", 0, 0)
+    live.update("box", "train", 12, 48)
+    live.update("cyl", "train", 3, 48)
+    live.close("box")
+    live.update("two", "retarget", 0, 0)  # takes the freed line
+    assert live.slots == {"cyl": 2, "two": 1}
+    live.close_all()
+    err = capsys.readouterr().err
+    assert "box: perceive (" in err and "box: train: 12/48 updates" in err
+    assert "cyl: train: 3/48 updates" in err and "two: retarget (" in err
+    quiet = report.LiveLines(False)  # a log: nothing drawn
+    quiet.update("box", "train", 1, 2)
+    assert capsys.readouterr().err == "" and not quiet.bars

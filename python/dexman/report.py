@@ -100,13 +100,20 @@ class LiveLines:
             return
         from tqdm import tqdm
 
+        desc = f"{name}: {stage}"
+        # A stage without a count (perception, retargeting) shows its name and its time.
+        fmt = "{desc}: {n}/{total} updates |{bar}| {elapsed}<{remaining}" if total else (
+            "{desc} ({elapsed})"
+        )  # fmt: skip
         bar = self.bars.get(name)
         if bar is None:
             slot = min(set(range(1, len(self.slots) + 2)) - set(self.slots.values()))
             self.slots[name] = slot
-            bar = self.bars[name] = tqdm(file=sys.stderr, position=slot, leave=False,
-                                         unit="update", dynamic_ncols=True)  # fmt: skip
-        bar.set_description_str(f"{name}: {stage}", refresh=False)
+            bar = self.bars[name] = tqdm(desc=desc, bar_format=fmt, total=total or None,
+                                         file=sys.stderr, position=slot, leave=False,
+                                         dynamic_ncols=True)  # fmt: skip
+        bar.set_description_str(desc, refresh=False)
+        bar.bar_format = fmt
         bar.total = total or None
         bar.n = done
         bar.refresh()
