@@ -28,8 +28,8 @@ $(STAMP): $(PY) $(SOURCES)
 	$(PY) -m pip install --quiet --no-deps '$(TORCHVISION)' '$(TORCHCODEC)'
 	@$(PY) -c "import torchcodec.decoders" 2>/dev/null || { \
 		if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
-			(apt-get install -y -qq --no-install-recommends $(FFMPEG_LIBS) >/dev/null 2>&1 || \
-			 { apt-get update -qq >/dev/null 2>&1 && apt-get install -y -qq --no-install-recommends $(FFMPEG_LIBS) >/dev/null 2>&1; }) || \
+			(DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends $(FFMPEG_LIBS) >/dev/null 2>&1 || \
+			 { apt-get update -qq >/dev/null 2>&1 && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends $(FFMPEG_LIBS) >/dev/null 2>&1; }) || \
 			echo "note: FFmpeg's libraries could not be installed; LeRobot video decoding is skipped"; \
 		else echo "note: no FFmpeg libraries for torchcodec; LeRobot video decoding is skipped"; fi; }
 	@touch $(STAMP) $(STAMP_RUNTIME)
