@@ -49,6 +49,28 @@ from typing import Any
 import numpy as np
 
 from dexman._artifacts import atomic_write
+from dexman.datasets.check import check
+from dexman.datasets.layout import (
+    CODEBASE_VERSION,
+    DATA_PATH,
+    EPISODES_PATH,
+    INDEX_COLUMNS,
+    KEY_COLUMN,
+    LAYOUT,
+    LOCK_NAME,
+    VIDEO_PATH,
+    _column,
+    _episodes_table,
+    _next_file,
+    _next_index,
+    _read_info,
+    _read_json,
+    _read_rows,
+    _tasks_table,
+    _video_keys,
+)
+from dexman.datasets.read import SkillDataset, load
+from dexman.datasets.stats import _update_image_stats, _update_stats
 from dexman.errors import DatasetError, InvalidInputError
 from dexman.robot import DEFAULT_ROBOT
 
@@ -61,21 +83,6 @@ __all__ = [
     "check_writable",
     "load",
 ]
-
-CODEBASE_VERSION = "v3.0"
-DATA_PATH = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
-EPISODES_PATH = "meta/episodes/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
-VIDEO_PATH = "videos/{video_key}/chunk-{chunk_index:03d}/file-{file_index:03d}.mp4"
-LAYOUT = 2
-"""dexman's layout version (``info.json``'s ``dexman.layout``). Layout 1 stored poses as 4×4
-matrices and features of several dimensions, and had no camera views."""
-QUANTILES = (0.01, 0.10, 0.50, 0.90, 0.99)
-INDEX_COLUMNS = ("timestamp", "frame_index", "episode_index", "index", "task_index")
-LOCK_NAME = ".dexman.lock"
-KEY_COLUMN = "dexman/key"
-"""An episode metadata column: the key an append was given (e.g. a demo's digest and
-config), so that one append is never written twice."""
-REQUIRED_INFO = ("codebase_version", "fps", "features", "total_episodes", "total_frames")
 
 
 def _write_table(table, path: Path) -> None:
@@ -168,72 +175,12 @@ class Episode:
     videos: dict[str, np.ndarray] = field(default_factory=dict)
 
 
-def _read_json(path: Path, what: str) -> Any:
-    try:
-        return json.loads(path.read_text())
-    except FileNotFoundError as exc:
-        raise DatasetError(f"{path}: missing ({what})") from exc
-    except OSError as exc:
-        raise DatasetError(f"{path}: unreadable ({exc})") from exc
-    except ValueError as exc:
-        raise DatasetError(f"{path}: truncated or not JSON ({exc})") from exc
-
-
-def _read_info(root: Path) -> dict:
-    path = root / "meta" / "info.json"
-    info = _read_json(path, "the dataset's info")
-    if not isinstance(info, dict):
-        raise DatasetError(f"{path}: not a JSON object")
-    version = info.get("codebase_version")
-    if version != CODEBASE_VERSION:
-        raise DatasetError(
-            f"{path}: codebase_version {version!r}; dexman reads and appends to "
-            f"{CODEBASE_VERSION!r} datasets only"
-        )
-    missing = [k for k in REQUIRED_INFO if k not in info]
-    if missing:
-        raise DatasetError(f"{path}: lacks {', '.join(missing)}")
-    if not isinstance(info["features"], dict):
-        raise DatasetError(f"{path}: features is not an object")
-    return info
-
-
-def _next_index(chunk: int, file: int, chunks_size: int) -> tuple[int, int]:
-    return (chunk + 1, 0) if file + 1 >= chunks_size else (chunk, file + 1)
-
-
-def _listed(root: Path, template: str) -> list[tuple[int, int]]:
-    """The ``(chunk, file)`` indices of the files matching a path template, in order."""
-    out = []
-    base = template.split("/chunk-")[0]
-    for p in (root / base).glob("chunk-*/file-*" + Path(template).suffix):
-        try:
-            out.append((int(p.parent.name[6:]), int(p.stem[5:])))
-        except ValueError:
-            continue
-    return sorted(out)
-
-
-def _next_file(root: Path, info: dict) -> tuple[int, int]:
-    """The first ``(chunk, file)`` index no committed episode uses."""
-    got = info.get("dexman", {}).get("next_file")
-    if got is not None:
-        return int(got[0]), int(got[1])
-    # A dataset written without the marker (another writer, an earlier layout): after the
-    # highest file there is.
-    used = _listed(root, DATA_PATH) + _listed(root, EPISODES_PATH)
-    if not used:
-        return 0, 0
-    c, f = max(used)
-    return _next_index(c, f, int(info.get("chunks_size", 1000)))
-
-
 class DatasetWriter:
     """Appends episodes to a dataset folder (created, or opened to append).
 
     Args:
         root: the dataset folder.
-        fps: frames per second of every episode.
+        fps: frames per second of every episode; None for an existing dataset's.
         robot_type: recorded in ``info.json``.
         max_file_mb: the size at which an append starts a new data file.
         chunks_size: files per ``chunk-XXX`` folder.
@@ -246,7 +193,7 @@ class DatasetWriter:
     def __init__(
         self,
         root: str | os.PathLike,
-        fps: float,
+        fps: float | None,
         *,
         robot_type: str = DEFAULT_ROBOT,
         max_file_mb: float = 100.0,
@@ -255,14 +202,20 @@ class DatasetWriter:
     ) -> None:
         self.root = Path(root)
         check_writable(self.root)
-        self.fps, self.robot_type = float(fps), robot_type
+        exists = (self.root / "meta" / "info.json").exists()
+        info = _read_info(self.root) if exists else None
+        if fps is None and info is None:
+            raise InvalidInputError(f"fps: needed for the new dataset {self.root}")
+        self.fps = float(info["fps"] if fps is None else fps)
+        self.robot_type = robot_type
         self.max_bytes, self.chunks_size = max_file_mb * 2**20, int(chunks_size)
         self.lock_timeout = float(lock_timeout)
         self._keys: dict[str, list[int]] | None = None
         self._keys_until = (0, 0)  # the episodes files read into _keys end before this one
+        self._task_cache: dict[str, int] | None = None
         self.info: dict | None = None
-        if (self.root / "meta" / "info.json").exists():
-            self._check_info(_read_info(self.root))
+        if info is not None:
+            self._check_info(info)
 
     def _check_info(self, info: dict) -> None:
         path = self.root / "meta" / "info.json"
@@ -560,427 +513,9 @@ class DatasetWriter:
 
     def _tasks(self) -> dict[str, int]:
         """The dataset's tasks; reread only when another writer added one."""
-        cached = getattr(self, "_task_cache", None)
+        cached = self._task_cache
         if cached is None or len(cached) != self.info.get("total_tasks"):
             path = self.root / "meta" / "tasks.parquet"
             cached = {r["task"]: r["task_index"] for r in _read_rows(path)}
         self._task_cache = cached
         return dict(cached)
-
-
-def _episodes_table(rows: list[dict], video_keys=()):
-    import pyarrow as pa
-
-    fields = [
-        ("episode_index", pa.int64()), ("tasks", pa.list_(pa.string())), ("length", pa.int64()),
-        ("data/chunk_index", pa.int64()), ("data/file_index", pa.int64()),
-        ("dataset_from_index", pa.int64()), ("dataset_to_index", pa.int64()),
-        ("meta/episodes/chunk_index", pa.int64()), ("meta/episodes/file_index", pa.int64()),
-    ]  # fmt: skip
-    for k in video_keys:
-        fields += [(f"videos/{k}/chunk_index", pa.int64()), (f"videos/{k}/file_index", pa.int64()),
-                   (f"videos/{k}/from_timestamp", pa.float64()),
-                   (f"videos/{k}/to_timestamp", pa.float64())]  # fmt: skip
-    fields += [(KEY_COLUMN, pa.string()), ("meta", pa.string())]
-    return pa.Table.from_pylist(rows, schema=pa.schema(fields))
-
-
-def _tasks_table(tasks: dict[str, int]):
-    """``meta/tasks.parquet`` as LeRobot writes it (with pandas): ``task_index`` by the task
-    string, which is the table's pandas index, so LeRobot's ``tasks.iloc[i].name`` is the
-    task."""
-    import pyarrow as pa
-
-    order = sorted(tasks.items(), key=lambda t: t[1])
-    pandas_meta = {
-        "index_columns": ["task"],
-        "column_indexes": [],
-        "columns": [
-            {"name": "task_index", "field_name": "task_index", "pandas_type": "int64",
-             "numpy_type": "int64", "metadata": None},
-            {"name": "task", "field_name": "task", "pandas_type": "unicode",
-             "numpy_type": "object", "metadata": None},
-        ],
-        "creator": {"library": "pyarrow", "version": pa.__version__},
-        "pandas_version": "2.2.0",
-    }  # fmt: skip
-    table = pa.table({"task_index": [i for _, i in order], "task": [t for t, _ in order]})
-    return table.replace_schema_metadata({"pandas": json.dumps(pandas_meta)})
-
-
-def _video_keys(info: dict) -> list[str]:
-    return sorted(k for k, f in info["features"].items() if f.get("dtype") == "video")
-
-
-def _merge_stats(stats: dict, key: str, x: np.ndarray, shape=None, count=None) -> None:
-    """Merges the samples ``x (n, d)`` of feature ``key`` into ``stats`` (in place), as
-    LeRobot writes them: ``count``, ``mean``, ``std``, ``min``, ``max`` and the quantiles
-    ``q01``..``q99``, each of ``shape`` (default ``(d,)``). Counts, means, variances, minima
-    and maxima merge exactly; quantiles merge as count-weighted means of each append's (as
-    LeRobot aggregates its per-episode stats). ``count``: what the samples stand for (e.g.
-    images, for their pixels); it weighs the merge."""
-    n = len(x) if count is None else count
-    new = {"mean": x.mean(0), "sq": (x**2).mean(0), "min": x.min(0), "max": x.max(0)}
-    new |= {f"q{round(100 * q):02d}": np.quantile(x, q, axis=0) for q in QUANTILES}
-    s = stats.get(key)
-    if s is not None:
-        c0 = s["count"][0]
-        old = {k: np.ravel(v) for k, v in s.items() if k != "count"}
-        old["sq"] = old["std"] ** 2 + old["mean"] ** 2
-        tot = c0 + n
-        for k in new:
-            if k == "min":
-                new[k] = np.minimum(old[k], new[k])
-            elif k == "max":
-                new[k] = np.maximum(old[k], new[k])
-            elif k in old:
-                new[k] = (old[k] * c0 + new[k] * n) / tot
-        n = tot
-    std = np.sqrt(np.maximum(new.pop("sq") - new["mean"] ** 2, 0))
-    shape = shape or (x.shape[1],)
-    stats[key] = {"count": [int(n)]} | {
-        k: np.reshape(v, shape).tolist() for k, v in (new | {"std": std}).items()
-    }
-
-
-def _update_stats(stats: dict, arrays: dict[str, np.ndarray]) -> None:
-    """Merges an episode's numeric frames into ``stats`` (in place)."""
-    for k, a in arrays.items():
-        if a.dtype.kind in "fiub":
-            _merge_stats(stats, k, a.reshape(len(a), -1).astype(np.float64))
-
-
-def _update_image_stats(stats: dict, videos: dict[str, np.ndarray], samples: int = 32) -> None:
-    """Merges per-channel stats of up to ``samples`` evenly spaced frames of each video, in
-    [0, 1] and of shape ``(3, 1, 1)``, as LeRobot computes them for images."""
-    for k, v in videos.items():
-        pick = np.unique(np.linspace(0, len(v) - 1, min(samples, len(v))).round().astype(int))
-        px = v[pick].reshape(-1, 3).astype(np.float64) / 255.0
-        _merge_stats(stats, k, px, shape=(3, 1, 1), count=len(pick))
-
-
-def _column(a: np.ndarray):
-    import pyarrow as pa
-
-    if a.ndim == 1:
-        return pa.array(a)
-    flat = a.reshape(len(a), -1)
-    return pa.FixedSizeListArray.from_arrays(pa.array(flat.ravel()), flat.shape[1])
-
-
-def _numpy(column, shape: list[int]) -> np.ndarray:
-    """A (chunked) Arrow column as ``(L, *shape)``; scalar columns stay ``(L,)``."""
-    import pyarrow as pa
-
-    col = column.combine_chunks() if isinstance(column, pa.ChunkedArray) else column
-    if pa.types.is_fixed_size_list(col.type):
-        return np.asarray(col.flatten()).reshape(len(col), *shape)
-    return np.asarray(col)
-
-
-def _read_rows(path: Path) -> list[dict]:
-    import pyarrow.parquet as pq
-
-    try:
-        return pq.read_table(path).to_pylist()
-    except FileNotFoundError as exc:
-        raise DatasetError(f"{path}: missing") from exc
-    except (OSError, ValueError) as exc:
-        raise DatasetError(f"{path}: unreadable ({exc})") from exc
-
-
-def _read_tables(paths: list[Path], schema=None):
-    """The Parquet files as one table, read in parallel; a file that cannot be read is a
-    :class:`DatasetError` naming it."""
-    import pyarrow.dataset as pads
-
-    try:
-        return pads.dataset([str(p) for p in paths], format="parquet", schema=schema).to_table()
-    except (OSError, ValueError) as exc:
-        for p in paths:  # which one
-            if not p.exists():
-                raise DatasetError(
-                    f"{p}: missing (dexman inspect --check lists the damage)"
-                ) from exc
-            try:
-                pads.dataset(str(p), format="parquet", schema=schema).to_table()
-            except (OSError, ValueError) as one:
-                raise DatasetError(f"{p}: unreadable ({one})") from one
-        raise DatasetError(f"{paths[0].parent}: unreadable ({exc})") from exc
-
-
-def _read_episodes(root: Path, info: dict) -> list[dict]:
-    """The committed episodes' metadata rows, in order."""
-    nxt = _next_file(root, info)
-    paths = [
-        root / EPISODES_PATH.format(chunk_index=c, file_index=f)
-        for c, f in _listed(root, EPISODES_PATH)
-        if (c, f) < nxt
-    ]
-    if not paths:
-        return []
-    rows = _read_tables(paths, _episodes_table([], _video_keys(info)).schema).to_pylist()
-    rows = [r for r in rows if r["episode_index"] < info["total_episodes"]]
-    return sorted(rows, key=lambda r: r["episode_index"])
-
-
-@dataclass
-class SkillDataset:
-    """A dataset opened by :func:`load`: ``info``, ``episodes`` (metadata rows), ``tasks``."""
-
-    root: Path
-    info: dict
-    episodes: list[dict]
-    tasks: list[str]
-
-    def __len__(self) -> int:
-        return len(self.episodes)
-
-    def data_files(self) -> list[Path]:
-        """The data files of the committed episodes, in order."""
-        idx = sorted({(e["data/chunk_index"], e["data/file_index"]) for e in self.episodes})
-        return [self.root / self.info["data_path"].format(chunk_index=c, file_index=f)
-                for c, f in idx]  # fmt: skip
-
-    def to_arrow(self):
-        """All frames as one Arrow table."""
-        import pyarrow as pa
-
-        t = _read_tables(self.data_files())
-        return t.filter(pa.array(np.asarray(t["index"]) < self.info["total_frames"]))
-
-    def episode(self, k: int) -> dict[str, np.ndarray]:
-        """Episode ``k``'s frames as numpy arrays ``(L, ...)`` by feature, plus ``"meta"``."""
-        if not 0 <= k < len(self.episodes):
-            raise InvalidInputError(f"episode: {k} not in [0, {len(self.episodes)})")
-        e = self.episodes[k]
-        path = self.root / self.info["data_path"].format(
-            chunk_index=e["data/chunk_index"], file_index=e["data/file_index"]
-        )
-        t = _read_data(path)
-        mask = np.asarray(t["episode_index"]) == e["episode_index"]
-        if mask.sum() != e["length"]:
-            raise DatasetError(
-                f"{path}: holds {mask.sum()} frames of episode {k}, its metadata says "
-                f"{e['length']} (dexman inspect --check lists what else is wrong)"
-            )
-        out: dict[str, Any] = {
-            name: _numpy(t[name], feat["shape"])[mask]
-            for name, feat in self.info["features"].items()
-            if feat["dtype"] != "video"
-        }
-        out["meta"] = json.loads(e["meta"])
-        return out
-
-    def video(self, k: int, key: str) -> np.ndarray:
-        """Episode ``k``'s camera view ``key`` (e.g. ``observation.images.head``), decoded:
-        ``(L, H, W, 3)`` uint8 RGB."""
-        from dexman.cameras import read_mp4
-
-        if key not in _video_keys(self.info):
-            raise InvalidInputError(f"key: {key!r} is not one of {_video_keys(self.info)}")
-        if not 0 <= k < len(self.episodes):
-            raise InvalidInputError(f"episode: {k} not in [0, {len(self.episodes)})")
-        e = self.episodes[k]
-        rel = self.info["video_path"].format(
-            video_key=key,
-            chunk_index=e[f"videos/{key}/chunk_index"],
-            file_index=e[f"videos/{key}/file_index"],
-        )
-        if not (self.root / rel).exists():
-            raise DatasetError(f"{self.root / rel}: missing (dexman inspect --check lists more)")
-        frames = read_mp4(self.root / rel)
-        first = round(e[f"videos/{key}/from_timestamp"] * self.info["fps"])
-        out = frames[first : first + e["length"]]
-        if len(out) != e["length"]:
-            raise DatasetError(f"{rel}: {len(out)} frames of episode {k}, expected {e['length']}")
-        return out
-
-    def torch(self):
-        """A ``torch.utils.data.Dataset`` of frames: dicts of tensors by feature (the camera
-        views are not in it: :meth:`video`, or LeRobot's ``LeRobotDataset``, decode them)."""
-        import torch
-
-        table = self.to_arrow()
-        feats = {k: f for k, f in self.info["features"].items() if f["dtype"] != "video"}
-        cols = {name: _numpy(table[name], feat["shape"]) for name, feat in feats.items()}
-
-        class _Frames(torch.utils.data.Dataset):
-            def __len__(self):
-                return len(table)
-
-            def __getitem__(self, i):
-                return {k: torch.tensor(v[i]) for k, v in cols.items()}
-
-        return _Frames()
-
-
-def _read_data(path: Path):
-    import pyarrow.parquet as pq
-
-    try:
-        return pq.read_table(path)
-    except FileNotFoundError as exc:
-        raise DatasetError(f"{path}: missing (dexman inspect --check lists the damage)") from exc
-    except (OSError, ValueError) as exc:
-        raise DatasetError(f"{path}: unreadable ({exc})") from exc
-
-
-def load(path: str | os.PathLike) -> SkillDataset:
-    """Opens a dataset folder written by :class:`DatasetWriter` (or any LeRobot v3.0 dataset
-    with the same metadata files). Raises :class:`DatasetError` naming the file that is
-    missing or unreadable."""
-    root = Path(path)
-    if not (root / "meta" / "info.json").exists():
-        raise DatasetError(f"{root}: not a dataset (no meta/info.json)")
-    info = _read_info(root)
-    episodes = _read_episodes(root, info)
-    tasks = [
-        r["task"]
-        for r in sorted(_read_rows(root / "meta" / "tasks.parquet"), key=lambda r: r["task_index"])
-    ]
-    return SkillDataset(root, info, episodes, tasks)
-
-
-def check(path: str | os.PathLike, deep: bool = True) -> list[str]:
-    """Checks a dataset against itself; returns the problems found (empty when it is sound).
-
-    Checked: ``info.json`` (readable, v3.0, features and totals), the tasks and every
-    episodes file (readable; episode indices 0..N-1; frame ranges contiguous and summing to
-    ``total_frames``; tasks known), every data file (present; a readable footer; its row
-    count and columns as its episodes and the features say), assets the episodes name, and
-    files an interrupted append left. With ``deep``, every data file is also read whole and
-    its ``index``, ``episode_index`` and ``frame_index`` columns are checked row by row.
-    """
-    import pyarrow.parquet as pq
-
-    root = Path(path)
-    try:
-        if not (root / "meta" / "info.json").exists():
-            return [f"{root}: not a dataset (no meta/info.json)"]
-        info = _read_info(root)
-        episodes = _read_episodes(root, info)
-    except DatasetError as exc:
-        return [str(exc)]
-    problems: list[str] = []
-    n, frames = info["total_episodes"], info["total_frames"]
-    try:
-        tasks = {r["task"] for r in _read_rows(root / "meta" / "tasks.parquet")}
-    except DatasetError as exc:
-        problems.append(str(exc))
-        tasks = None
-    if [e["episode_index"] for e in episodes] != list(range(n)):
-        have = len(episodes)
-        problems.append(
-            f"meta/episodes: {have} episodes with indices not 0..{n - 1} as info.json's "
-            f"total_episodes {n} says"
-        )
-    at = 0
-    by_file: dict[tuple[int, int], list[dict]] = {}
-    for e in episodes:
-        k = e["episode_index"]
-        if e["dataset_from_index"] != at or e["dataset_to_index"] - at != e["length"]:
-            problems.append(
-                f"episode {k}: frames [{e['dataset_from_index']}, {e['dataset_to_index']}) "
-                f"of length {e['length']}, expected to start at {at}"
-            )
-        at = e["dataset_to_index"]
-        if tasks is not None and not set(e["tasks"]) <= tasks:
-            problems.append(f"episode {k}: task {e['tasks']} not in meta/tasks.parquet")
-        asset = json.loads(e.get("meta") or "{}").get("object_mesh")
-        if asset and not (root / asset).exists():
-            problems.append(f"episode {k}: its object mesh {asset} is missing")
-        by_file.setdefault((e["data/chunk_index"], e["data/file_index"]), []).append(e)
-    if episodes and at != frames:
-        problems.append(f"meta/episodes: {at} frames, info.json's total_frames says {frames}")
-    want = {k for k, f in info["features"].items() if f.get("dtype") != "video"}
-    problems += _check_videos(root, info, episodes, deep)
-    for (c, f), eps in sorted(by_file.items()):
-        rel = info.get("data_path", DATA_PATH).format(chunk_index=c, file_index=f)
-        p = root / rel
-        if not p.exists():
-            problems.append(f"{rel}: missing (episodes {eps[0]['episode_index']}..)")
-            continue
-        try:
-            meta = pq.read_metadata(p)
-            names = set(pq.read_schema(p).names)
-        except (OSError, ValueError) as exc:
-            problems.append(f"{rel}: unreadable ({exc})")
-            continue
-        expect = sum(e["length"] for e in eps)
-        if meta.num_rows != expect:
-            problems.append(f"{rel}: {meta.num_rows} rows, its episodes have {expect} frames")
-        if want - names:
-            problems.append(f"{rel}: lacks the columns {sorted(want - names)}")
-        if not deep or want - names:
-            continue
-        try:
-            t = pq.read_table(p)
-        except (OSError, ValueError) as exc:
-            problems.append(f"{rel}: unreadable ({exc})")
-            continue
-        index, epi = np.asarray(t["index"]), np.asarray(t["episode_index"])
-        fi = np.asarray(t["frame_index"])
-        for e in eps:
-            rows = epi == e["episode_index"]
-            lo, L = e["dataset_from_index"], e["length"]
-            if not (
-                rows.sum() == L
-                and np.array_equal(index[rows], np.arange(lo, lo + L))
-                and np.array_equal(fi[rows], np.arange(L))
-            ):
-                problems.append(
-                    f"{rel}: the rows of episode {e['episode_index']} are not its frames "
-                    f"{lo}..{lo + L - 1} in order"
-                )
-    nxt = _next_file(root, info)
-    templates = [DATA_PATH, EPISODES_PATH]
-    templates += [VIDEO_PATH.replace("{video_key}", k) for k in _video_keys(info)]
-    for template in templates:
-        for c, f in _listed(root, template):
-            if (c, f) >= nxt:
-                problems.append(
-                    f"{template.format(chunk_index=c, file_index=f)}: left by an append that "
-                    "did not finish (the next append removes it)"
-                )
-    return problems
-
-
-def _check_videos(root: Path, info: dict, episodes: list[dict], deep: bool) -> list[str]:
-    """Every episode's video files exist and, read (with ``deep``: decoded), hold its
-    frames."""
-    keys = _video_keys(info)
-    if not keys:
-        return []
-    if not info.get("video_path"):
-        return [f"meta/info.json: video features {keys} but no video_path"]
-    import av
-
-    problems, frames = [], {}
-    for e in episodes:
-        for k in keys:
-            try:
-                c, f = e[f"videos/{k}/chunk_index"], e[f"videos/{k}/file_index"]
-                end = round(e[f"videos/{k}/to_timestamp"] * info["fps"])
-            except (KeyError, TypeError):
-                problems.append(f"episode {e['episode_index']}: no video file of {k} listed")
-                continue
-            rel = info["video_path"].format(video_key=k, chunk_index=c, file_index=f)
-            if rel not in frames:
-                try:
-                    with av.open(str(root / rel)) as v:
-                        n = v.streams.video[0].frames
-                        if deep or not n:
-                            n = sum(1 for _ in v.decode(video=0))
-                    frames[rel] = n
-                except FileNotFoundError:
-                    frames[rel] = None
-                    problems.append(f"{rel}: missing")
-                except (OSError, av.FFmpegError, IndexError) as exc:
-                    frames[rel] = None
-                    problems.append(f"{rel}: unreadable ({exc})")
-            if frames[rel] is not None and frames[rel] < end:
-                problems.append(
-                    f"{rel}: {frames[rel]} frames, episode {e['episode_index']} needs {end}"
-                )
-    return problems

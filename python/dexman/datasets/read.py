@@ -1,0 +1,129 @@
+"""Reading a dataset: :func:`load` and :class:`SkillDataset` (see :mod:`dexman.datasets`)."""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from dexman.datasets.layout import (
+    _numpy,
+    _read_data,
+    _read_episodes,
+    _read_info,
+    _read_rows,
+    _read_tables,
+    _video_keys,
+)
+from dexman.errors import DatasetError, InvalidInputError
+
+
+@dataclass
+class SkillDataset:
+    """A dataset opened by :func:`load`: ``info``, ``episodes`` (metadata rows), ``tasks``."""
+
+    root: Path
+    info: dict
+    episodes: list[dict]
+    tasks: list[str]
+
+    def __len__(self) -> int:
+        return len(self.episodes)
+
+    def data_files(self) -> list[Path]:
+        """The data files of the committed episodes, in order."""
+        idx = sorted({(e["data/chunk_index"], e["data/file_index"]) for e in self.episodes})
+        return [self.root / self.info["data_path"].format(chunk_index=c, file_index=f)
+                for c, f in idx]  # fmt: skip
+
+    def to_arrow(self):
+        """All frames as one Arrow table."""
+        import pyarrow as pa
+
+        t = _read_tables(self.data_files())
+        return t.filter(pa.array(np.asarray(t["index"]) < self.info["total_frames"]))
+
+    def episode(self, k: int) -> dict[str, np.ndarray]:
+        """Episode ``k``'s frames as numpy arrays ``(L, ...)`` by feature, plus ``"meta"``."""
+        if not 0 <= k < len(self.episodes):
+            raise InvalidInputError(f"episode: {k} not in [0, {len(self.episodes)})")
+        e = self.episodes[k]
+        path = self.root / self.info["data_path"].format(
+            chunk_index=e["data/chunk_index"], file_index=e["data/file_index"]
+        )
+        t = _read_data(path)
+        mask = np.asarray(t["episode_index"]) == e["episode_index"]
+        if mask.sum() != e["length"]:
+            raise DatasetError(
+                f"{path}: holds {mask.sum()} frames of episode {k}, its metadata says "
+                f"{e['length']} (dexman inspect --check lists what else is wrong)"
+            )
+        out: dict[str, Any] = {
+            name: _numpy(t[name], feat["shape"])[mask]
+            for name, feat in self.info["features"].items()
+            if feat["dtype"] != "video"
+        }
+        out["meta"] = json.loads(e["meta"])
+        return out
+
+    def video(self, k: int, key: str) -> np.ndarray:
+        """Episode ``k``'s camera view ``key`` (e.g. ``observation.images.head``), decoded:
+        ``(L, H, W, 3)`` uint8 RGB."""
+        from dexman.cameras import read_mp4
+
+        if key not in _video_keys(self.info):
+            raise InvalidInputError(f"key: {key!r} is not one of {_video_keys(self.info)}")
+        if not 0 <= k < len(self.episodes):
+            raise InvalidInputError(f"episode: {k} not in [0, {len(self.episodes)})")
+        e = self.episodes[k]
+        rel = self.info["video_path"].format(
+            video_key=key,
+            chunk_index=e[f"videos/{key}/chunk_index"],
+            file_index=e[f"videos/{key}/file_index"],
+        )
+        if not (self.root / rel).exists():
+            raise DatasetError(f"{self.root / rel}: missing (dexman inspect --check lists more)")
+        frames = read_mp4(self.root / rel)
+        first = round(e[f"videos/{key}/from_timestamp"] * self.info["fps"])
+        out = frames[first : first + e["length"]]
+        if len(out) != e["length"]:
+            raise DatasetError(f"{rel}: {len(out)} frames of episode {k}, expected {e['length']}")
+        return out
+
+    def torch(self):
+        """A ``torch.utils.data.Dataset`` of frames: dicts of tensors by feature (the camera
+        views are not in it: :meth:`video`, or LeRobot's ``LeRobotDataset``, decode them)."""
+        import torch
+
+        table = self.to_arrow()
+        feats = {k: f for k, f in self.info["features"].items() if f["dtype"] != "video"}
+        cols = {name: _numpy(table[name], feat["shape"]) for name, feat in feats.items()}
+
+        class _Frames(torch.utils.data.Dataset):
+            def __len__(self):
+                return len(table)
+
+            def __getitem__(self, i):
+                return {k: torch.tensor(v[i]) for k, v in cols.items()}
+
+        return _Frames()
+
+
+def load(path: str | os.PathLike) -> SkillDataset:
+    """Opens a dataset folder written by :class:`DatasetWriter` (or any LeRobot v3.0 dataset
+    with the same metadata files). Raises :class:`DatasetError` naming the file that is
+    missing or unreadable."""
+    root = Path(path)
+    if not (root / "meta" / "info.json").exists():
+        raise DatasetError(f"{root}: not a dataset (no meta/info.json)")
+    info = _read_info(root)
+    episodes = _read_episodes(root, info)
+    tasks = [
+        r["task"]
+        for r in sorted(_read_rows(root / "meta" / "tasks.parquet"), key=lambda r: r["task_index"])
+    ]
+    return SkillDataset(root, info, episodes, tasks)
