@@ -95,12 +95,11 @@ def episode_cameras(meta: dict, robot, height: int, width: int) -> dict[str, Cam
     base = None if base is None else np.asarray(base, float)
     cam = meta.get("camera")
     if cam:
-        K = np.array(cam["K"], float)
+        K0 = np.array(cam["K"], float)
         sx, sy = width / cam["width"], height / cam["height"]
-        K = np.diag([sx, sy, 1.0]) @ K
+        K = np.diag([sx, sy, 1.0]) @ K0
         # Pixel centres: (c + 0.5) * s - 0.5 keeps the principal point on the same ray.
-        K[0, 2] = (cam["K"][0][2] + 0.5) * sx - 0.5
-        K[1, 2] = (cam["K"][1][2] + 0.5) * sy - 0.5
+        K[:2, 2] = (K0[:2, 2] + 0.5) * [sx, sy] - 0.5
         third = Camera(K, np.array(cam["T_world_cam"], float), height, width)
     else:
         from dexman.render import default_camera

@@ -184,7 +184,7 @@ class CameraConfig:
 def episodes_of(res: DemoResult, cfg: CurateConfig, cameras: CameraConfig | None = None):
     """The demo's successful rollouts as dataset episodes: 1-D named features
     (:func:`dexman.features.from_episode`), the camera views, and the metadata. Returns
-    ``(episodes, names, seconds spent rendering per episode)``."""
+    ``(episodes, names)``."""
     from dexman import __version__, features
     from dexman import cameras as cam_mod
     from dexman import robot as robot_mod
@@ -197,7 +197,7 @@ def episodes_of(res: DemoResult, cfg: CurateConfig, cameras: CameraConfig | None
     kp_names = [f"{side}_{k}" for side in robot.hands for k in robot_mod.KEYPOINTS]
     scene = cam_mod.Scene(robot, ev.vertices, ev.faces, ev.info["table"], ev.info["robot_base"])
     views = cam_mod.episode_cameras(ev.info, robot, cameras.height, cameras.width)
-    episodes, names, t0 = [], {}, time.perf_counter()
+    episodes, names = [], {}
     for k, (cols, em) in enumerate(zip(ev.episodes, ev.episode_meta, strict=True)):
         frames, names = features.from_episode(
             cols, ev.info["joint_names"], kp_names, list(robot_mod.KEYPOINTS)
@@ -216,8 +216,7 @@ def episodes_of(res: DemoResult, cfg: CurateConfig, cameras: CameraConfig | None
                 "config_hash": cfg_hash, "seed": cfg.seed,
                 "dexman_version": __version__}  # fmt: skip
         episodes.append(Episode(frames, ev.info["task"], meta, videos))
-    per_episode = (time.perf_counter() - t0) / max(len(episodes), 1)
-    return episodes, names, per_episode
+    return episodes, names
 
 
 def _write_episodes(writer, res: DemoResult, cfg: CurateConfig, cameras=None) -> list[int]:
@@ -227,7 +226,7 @@ def _write_episodes(writer, res: DemoResult, cfg: CurateConfig, cameras=None) ->
     import trimesh
 
     ev = res.evaluation
-    episodes, names, _ = episodes_of(res, cfg, cameras)
+    episodes, names = episodes_of(res, cfg, cameras)
     asset = episodes[0].metadata["object_mesh"]
     obj = trimesh.Trimesh(ev.vertices, ev.faces, process=False).export(file_type="obj")
     atomic_write(writer.root / asset, lambda p: p.write_bytes(obj.encode()))
@@ -309,7 +308,7 @@ def curate(
                 f"{out}: the dataset is damaged; nothing was appended "
                 f"(dexman inspect --check {out}):\n  " + "\n  ".join(problems)
             )
-        writer = datasets.DatasetWriter(out, fps=datasets.load(out).info["fps"])
+        writer = datasets.DatasetWriter(out, fps=None)
         committed = writer.keys()
     try:
         work.mkdir(parents=True, exist_ok=True)

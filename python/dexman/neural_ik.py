@@ -19,6 +19,7 @@ description, the hand and the configuration, so it runs once per machine.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import itertools
 import json
@@ -331,6 +332,7 @@ def _mlp(n_in: int, hidden: tuple[int, ...], n_out: int):
     return torch.nn.Sequential(*layers)
 
 
+@functools.cache
 def _block_mlp_class():
     import torch
 
