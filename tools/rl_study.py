@@ -32,6 +32,7 @@ import torch
 from dexman import geom, perception
 from dexman.rl import runs
 from dexman.rl.rewards import RewardConfig
+from dexman.rl.task import TaskConfig
 from dexman.sources import load_demo
 from dexman.stages.train import task_data
 
@@ -44,6 +45,25 @@ def learning_curve(log: list[dict], parts: int = 10) -> list[float | None]:
     bounds = [round(i * len(s) / parts) for i in range(parts + 1)]
     spans = ([x for x in s[a:b] if x is not None] for a, b in itertools.pairwise(bounds))
     return [round(sum(v) / len(v), 3) if v else None for v in spans]
+
+
+def settings(flag: str, items: list[str], defaults: object) -> dict:
+    """``KEY=VALUE`` items as a dict of ``defaults``' fields, each value parsed as the type of
+    the field's default (float, int or str); an unknown key or a bad value exits naming it."""
+    out = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        default = getattr(defaults, key, None)
+        if not sep or type(default) not in (float, int, str):
+            kind = type(defaults).__name__
+            raise SystemExit(f"{flag} {item}: expected KEY=VALUE, KEY a {kind} setting")
+        try:
+            out[key] = type(default)(value)
+        except ValueError:
+            raise SystemExit(
+                f"{flag} {item}: {value!r} is not a {type(default).__name__}"
+            ) from None
+    return out
 
 
 def main() -> None:
@@ -61,23 +81,27 @@ def main() -> None:
         action="append",
         default=[],
         metavar="KEY=VALUE",
-        help="a RewardConfig weight, e.g. w_tip=0.125 (repeatable; named in the run folder)",
+        help="a RewardConfig setting, e.g. w_tip=0.125 or finger_term=mean (repeatable; "
+        "named in the run folder)",
+    )
+    ap.add_argument(
+        "--task",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="a TaskConfig setting, e.g. reference_init=0.5 (repeatable; named in the run folder)",
     )
     ap.add_argument("--out", required=True)
     args = ap.parse_args()
     if args.threads:
         geom.set_num_threads(args.threads)
         torch.set_num_threads(args.threads)
-    weights = {}
-    for item in args.reward:
-        key, _, value = item.partition("=")
-        if not isinstance(getattr(RewardConfig(), key, None), float):
-            raise SystemExit(f"--reward {item}: expected KEY=VALUE, KEY a RewardConfig weight")
-        try:
-            weights[key] = float(value)
-        except ValueError:
-            raise SystemExit(f"--reward {item}: {value!r} is not a number") from None
-    tag = "".join(f"-{k}{v:g}" for k, v in weights.items())
+    weights = settings("--reward", args.reward, RewardConfig())
+    task_settings = settings("--task", args.task, TaskConfig())
+    tag = "".join(
+        f"-{k}{v:g}" if isinstance(v, float) else f"-{k}{v}"
+        for k, v in (weights | task_settings).items()
+    )
     results = []
     for demo in args.demos:
         name = Path(demo).name
@@ -86,7 +110,7 @@ def main() -> None:
         for contact in args.contact:
             base = runs.TrainConfig(num_envs=args.num_envs, updates=args.updates, seed=args.seed)
             rewards = dataclasses.replace(base.task.rewards, contact=contact, **weights)
-            task = dataclasses.replace(base.task, rewards=rewards)
+            task = dataclasses.replace(base.task, rewards=rewards, **task_settings)
             if args.hold is not None:
                 task = dataclasses.replace(task, hold_steps=args.hold)
             cfg = dataclasses.replace(base, task=task)
@@ -101,7 +125,8 @@ def main() -> None:
             steps = cfg.ppo.horizon * cfg.num_envs
             seconds = sum(steps / r["env_steps_per_s"] for r in log)  # over all sessions
             res = runs.evaluate(run, args.rollouts, seed=args.seed)
-            row = {"demo": name, "contact": contact, "weights": weights, "train_seconds": seconds}
+            row = {"demo": name, "contact": contact, "weights": weights, "task": task_settings}
+            row |= {"seed": args.seed, "train_seconds": seconds}
             row |= res
             row["train_success_by_tenth"] = learning_curve(log)
             print(json.dumps(row), flush=True)
