@@ -31,6 +31,9 @@ import numpy.typing as npt
 F64 = npt.NDArray[np.float64]
 I64 = npt.NDArray[np.int64]
 B = npt.NDArray[np.bool_]
+U8 = npt.NDArray[np.uint8]
+F32 = npt.NDArray[np.float32]
+U32 = npt.NDArray[np.uint32]
 
 __version__: str
 """
@@ -74,6 +77,12 @@ OVERRIDES: dict[tuple[str, str], str] = {
     ("contact_pairs", "objects"): "list[F64]",
     ("rollout_objects", "objects"): _OBJECTS,
     ("VecEnvCore.__init__", "objects"): _OBJECTS,
+    ("fuse_tsdf", "labels"): "U8",
+    ("fuse_tsdf", "t_cam_vol"): "F64",
+    ("fuse_tsdf", "origin"): "list[float]",
+    ("fuse_tsdf", "voxel"): "float",
+    ("fuse_tsdf", "dims"): "list[int]",
+    ("fuse_tsdf", "trunc"): "float",
 }
 
 RETURNS: dict[str, str] = {
@@ -100,6 +109,7 @@ RETURNS: dict[str, str] = {
     "temporal_stability": "tuple[float, float, F64]",
     "affine_align": "tuple[float, float]",
     "unproject_depth": "F64",
+    "fuse_tsdf": "tuple[F32, F32, U32]",
     "hand_width_scale": "float",
     "sample_stable_pose": "tuple[F64, bool, float, int, F64, F64, F64, B]",
     "rollout_objects": "F64",

@@ -8,6 +8,9 @@ import numpy.typing as npt
 F64 = npt.NDArray[np.float64]
 I64 = npt.NDArray[np.int64]
 B = npt.NDArray[np.bool_]
+U8 = npt.NDArray[np.uint8]
+F32 = npt.NDArray[np.float32]
+U32 = npt.NDArray[np.uint32]
 
 __version__: str
 
@@ -56,6 +59,18 @@ def fit_plane_ransac(
     points: F64, threshold: float, max_iterations: int, confidence: float, seed: int
 ) -> tuple[F64, float, B]:
     """`(normal (3,), offset, inliers (N,) bool)`."""
+
+def fuse_tsdf(
+    depth: F64,
+    labels: U8,
+    t_cam_vol: F64,
+    k: F64,
+    origin: list[float],
+    voxel: float,
+    dims: list[int],
+    trunc: float,
+) -> tuple[F32, F32, U32]:
+    """`(tsdf, weight, free)`, each of the grid's `dims`."""
 
 def get_num_threads() -> int: ...
 def hand_width_scale(hand_points: F64, depth_points: F64) -> float: ...

@@ -13,6 +13,7 @@
 pub mod contact;
 pub mod depth;
 pub mod error;
+pub mod fusion;
 pub mod icp;
 pub mod mesh;
 pub mod metrics;

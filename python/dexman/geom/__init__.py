@@ -5,7 +5,8 @@ The modules mirror those of the Rust crate ``dexman-geom`` and of its bindings i
 ``crates/dexman-py/src/geom/``: :mod:`~dexman.geom.nearest`, :mod:`~dexman.geom.mesh`,
 :mod:`~dexman.geom.contact`, :mod:`~dexman.geom.register`, :mod:`~dexman.geom.plane`,
 :mod:`~dexman.geom.icp`, :mod:`~dexman.geom.raster`, :mod:`~dexman.geom.metrics`,
-:mod:`~dexman.geom.depth` and :mod:`~dexman.geom.parallel`; every public name is also here.
+:mod:`~dexman.geom.depth`, :mod:`~dexman.geom.fusion` and :mod:`~dexman.geom.parallel`; every
+public name is also here.
 
 Where arguments are checked:
 
@@ -27,7 +28,8 @@ Where arguments are checked:
 Results of more than one value are frozen dataclasses (:class:`NearestVertices`,
 :class:`ClosestPoints`, :class:`ContactPairs`, :class:`Similarity`, :class:`RansacTransform`,
 :class:`Plane`, :class:`RansacPlane`, :class:`IcpResult`, :class:`Rendering`,
-:class:`FailureRate`, :class:`TemporalStability`, :class:`AffineDepth`), read by attribute.
+:class:`FailureRate`, :class:`TemporalStability`, :class:`AffineDepth`, :class:`Fusion`,
+:class:`Chamfer`), read by attribute.
 
 Conventions:
 
@@ -55,15 +57,18 @@ from dexman.geom._checks import (  # noqa: F401
 )
 from dexman.geom.contact import ContactPairs, contact_pairs, dense_vertices
 from dexman.geom.depth import AffineDepth, affine_align, hand_width_scale, unproject_depth
+from dexman.geom.fusion import BACKGROUND, OBJECT, OCCLUDER, Fusion, fuse_tsdf
 from dexman.geom.icp import IcpResult, estimate_normals, icp
 from dexman.geom.mesh import ClosestPoints, closest_points_on_mesh, sample_surface
 from dexman.geom.metrics import (
+    Chamfer,
     FailureRate,
     TemporalStability,
     add,
     add_s,
     align_first_frame,
     auc,
+    chamfer,
     failure_rate,
     mask_iou,
     temporal_stability,
@@ -84,10 +89,15 @@ from dexman.geom.register import (
 )
 
 __all__ = [
+    "BACKGROUND",
+    "OBJECT",
+    "OCCLUDER",
     "AffineDepth",
+    "Chamfer",
     "ClosestPoints",
     "ContactPairs",
     "FailureRate",
+    "Fusion",
     "IcpResult",
     "NearestVertices",
     "Plane",
@@ -101,6 +111,7 @@ __all__ = [
     "affine_align",
     "align_first_frame",
     "auc",
+    "chamfer",
     "closest_points_on_mesh",
     "contact_pairs",
     "dense_vertices",
@@ -108,6 +119,7 @@ __all__ = [
     "failure_rate",
     "fit_plane",
     "fit_plane_ransac",
+    "fuse_tsdf",
     "get_num_threads",
     "hand_width_scale",
     "icp",

@@ -12,12 +12,14 @@ from dexman import _core
 from dexman.geom._checks import Shape, _faces, _float, _floats, _masks, _poses
 
 __all__ = [
+    "Chamfer",
     "FailureRate",
     "TemporalStability",
     "add",
     "add_s",
     "align_first_frame",
     "auc",
+    "chamfer",
     "failure_rate",
     "mask_iou",
     "temporal_stability",
@@ -224,4 +226,41 @@ def temporal_stability(T_pred: Any, T_gt: Any, *, align: bool = True) -> Tempora
     under it)."""
     return TemporalStability(
         *_core.temporal_stability(_poses(T_pred, "T_pred"), _poses(T_gt, "T_gt"), bool(align))
+    )
+
+
+@dataclass(frozen=True, eq=False)
+class Chamfer:
+    """Result of :func:`chamfer`: mean surface-to-surface distances, metres."""
+
+    a_to_b: float
+    """Mean distance from points sampled on mesh A to the surface of mesh B."""
+    b_to_a: float
+    """Mean distance from points sampled on mesh B to the surface of mesh A."""
+
+    @property
+    def symmetric(self) -> float:
+        """The mean of the two directions."""
+        return 0.5 * (self.a_to_b + self.b_to_a)
+
+
+def chamfer(
+    vertices_a: Any, faces_a: Any, vertices_b: Any, faces_b: Any, n: int = 10_000, seed: int = 0
+) -> Chamfer:
+    """Chamfer distance between two triangle meshes in one frame (metres): ``n`` points sampled
+    uniformly by area on each surface, each measured to the other surface's closest point (not
+    to its nearest sample, so the result does not depend on the other's sampling density).
+
+    Args:
+        vertices_a, vertices_b: ``(V, 3)``; faces_a, faces_b: ``(F, 3)`` indices.
+    """
+    from dexman.geom.mesh import closest_points_on_mesh, sample_surface
+
+    va, fa = _floats(vertices_a, "vertices_a", ("V", 3)), _faces(faces_a, "faces_a")
+    vb, fb = _floats(vertices_b, "vertices_b", ("V", 3)), _faces(faces_b, "faces_b")
+    pa = sample_surface(va, fa, n, seed)
+    pb = sample_surface(vb, fb, n, seed + 1)
+    return Chamfer(
+        float(closest_points_on_mesh(pa, vb, fb).distance.mean()),
+        float(closest_points_on_mesh(pb, va, fa).distance.mean()),
     )

@@ -9,6 +9,7 @@ use pyo3::prelude::*;
 
 mod contact;
 mod depth;
+mod fusion;
 mod icp;
 mod mesh;
 mod metrics;
@@ -22,6 +23,7 @@ mod register;
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     contact::register(m)?;
     depth::register(m)?;
+    fusion::register(m)?;
     icp::register(m)?;
     mesh::register(m)?;
     metrics::register(m)?;
