@@ -11,7 +11,7 @@ import numpy as np
 from dexman import geom
 from dexman.errors import ConvergenceError, DexmanError
 
-__all__ = ["fit_pose", "initial_pose", "track_poses"]
+__all__ = ["fit_pose", "initial_pose", "thin", "track_poses"]
 
 
 def _rotations() -> list[np.ndarray]:
@@ -89,8 +89,13 @@ def initial_pose(observed, vertices, faces, cfg, up=None, forward=None, mask=Non
     return T, s, base * s
 
 
-def track_poses(gray, depth, masks, K, T0, model, cfg):
-    """Poses ``(T, 4, 4)``, confidence ``(T,)`` by the configured method from ``T0``."""
+def track_poses(gray, depth, masks, K, T0, model, cfg, grow: float | None = None):
+    """Poses ``(T, 4, 4)``, confidence ``(T,)`` by the configured method from ``T0``.
+
+    With ``grow`` (metres), ``model`` is the object's points seen so far rather than a mesh's:
+    each frame's observed points that the refined pose explains are added to it in the object
+    frame, thinned to one per ``grow``-sized cell, so that later frames are refined against
+    every side seen before (frame-to-model tracking)."""
     import cv2
 
     n = len(gray)
@@ -156,7 +161,18 @@ def track_poses(gray, depth, masks, K, T0, model, cfg):
             poses[i] = pred
         else:
             poses[i], conf[i], _ = fit_pose(obs, model, pred, cfg)
+        if grow and conf[i] >= cfg.min_fitness:
+            Ti = np.linalg.inv(poses[i])
+            model = thin(np.vstack([model, obs @ Ti[:3, :3].T + Ti[:3, 3]]), grow)
     return poses, conf
+
+
+def thin(points: np.ndarray, cell: float) -> np.ndarray:
+    """``points (N, 3)`` with one kept per ``cell``-sized cube (the first in order), so that
+    earlier points win and the count stays bounded by the surface area."""
+    keys = np.floor(points / cell).astype(np.int64)
+    _, first = np.unique(keys, axis=0, return_index=True)
+    return points[np.sort(first)]
 
 
 # ------------------------------------------------------------------------------ scene

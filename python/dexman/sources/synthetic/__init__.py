@@ -33,7 +33,10 @@ from dexman import geom
 from dexman.errors import InvalidInputError
 from dexman.sources.synthetic.hand import OPEN_LIFT, grasp, hand_mesh, hand_template
 
-__all__ = ["HUMAN_PELVIS", "SynthSpec", "generate", "hand_template"]
+__all__ = ["HUMAN_PELVIS", "SIDECARS", "SynthSpec", "generate", "hand_template"]
+
+SIDECARS = ("masks", "hand_masks", "object.obj", "hands.npz", "body.npz")
+"""The optional sidecars :func:`generate` writes by default; ``"box.json"`` may be asked for."""
 
 HUMAN_PELVIS = np.array([0.0, 0.0, 0.793])
 """Where the synthetic person's pelvis is in the simulator frame: the robot's pelvis."""
@@ -84,6 +87,20 @@ class SynthSpec:
     wrist and palm unchanged, as a monocular estimator regresses the fingers that the object
     hides towards an open mean pose. The rendered hand grasps fully. 0 for none."""
     depth_noise: float = 0.001
+    """Standard deviation (m) of the depth noise at any range."""
+    depth_noise_range: float = 0.0
+    """Depth noise that grows with range, as a structured-light or time-of-flight sensor's
+    does: the standard deviation is ``depth_noise + depth_noise_range · z²`` (z in metres)."""
+    depth_holes: float = 0.0
+    """Fraction (0 to 1) of the pixels that lose their depth (0 in the maps) in blobs, as on
+    dark, shiny or grazing surfaces; with any holes, pixels at depth edges (a jump of over
+    2 cm to a neighbour) lose theirs too, as a real sensor's do. 0 for none."""
+    frame_format: str = "png"
+    """``"png"`` or ``"jpeg"`` (quality 90, as cameras save them) for ``frames/``."""
+    sidecars: tuple[str, ...] = SIDECARS
+    """Which optional files to write, of :data:`SIDECARS`; ``"box.json"`` writes the object's
+    first-frame box (its mask's bounds grown by 4 px) instead of ``masks/``. The truth, the
+    spec, the task text, ``intrinsics.json`` and the depth are always written."""
     depth_chunks: tuple[int, int] | None = None
     """``(length, overlap)``: write depth as overlapping chunks, each with its own affine error."""
     chunk_scale_std: float = 0.05
@@ -124,6 +141,19 @@ class SynthSpec:
             raise InvalidInputError(f"hand_depth_bias: within ±0.5 m, got {self.hand_depth_bias}")
         if not 0.0 <= self.hand_grip_error <= 1.0:
             raise InvalidInputError(f"hand_grip_error: within [0, 1], got {self.hand_grip_error}")
+        if self.frame_format not in ("png", "jpeg"):
+            raise InvalidInputError(f"frame_format: png or jpeg, got {self.frame_format!r}")
+        if not (0.0 <= self.depth_holes < 1.0 and self.depth_noise_range >= 0):
+            raise InvalidInputError(
+                f"depth_holes in [0, 1) and depth_noise_range >= 0, got "
+                f"{self.depth_holes}, {self.depth_noise_range}"
+            )
+        self.sidecars = tuple(self.sidecars)
+        unknown = set(self.sidecars) - set(SIDECARS) - {"box.json"}
+        if unknown:
+            raise InvalidInputError(
+                f"sidecars: of {(*SIDECARS, 'box.json')}, got {sorted(unknown)}"
+            )
         if self.depth_chunks is not None:
             length, overlap = self.depth_chunks
             if not 0 < overlap < length:
@@ -147,6 +177,7 @@ class SynthSpec:
             "camera_target",
             "pose_jitter",
             "depth_chunks",
+            "sidecars",
         ):
             if isinstance(data.get(k), list):
                 data[k] = tuple(data[k])
@@ -296,11 +327,9 @@ def generate(spec: SynthSpec, out_dir: str | os.PathLike, seed: int = 0) -> Path
     colour = rng.uniform(0.3, 1.0, 3)
     v, u = np.mgrid[0:H, 0:W]
     rays = np.stack([(u - K[0, 2]) / f, (v - K[1, 2]) / f, np.ones_like(u, float)], -1)
-    for sub in (
-        ("depth", "masks", "hand_masks")
-        if spec.video
-        else ("frames", "depth", "masks", "hand_masks")
-    ):
+    want = set(spec.sidecars)
+    subs = ["depth"] + [m for m in ("masks", "hand_masks") if m in want]
+    for sub in subs if spec.video else ["frames", *subs]:
         (out / sub).mkdir(exist_ok=True)
     video = None
     truth_masks = np.zeros((n, H, W), bool)
@@ -342,11 +371,22 @@ def generate(spec: SynthSpec, out_dir: str | os.PathLike, seed: int = 0) -> Path
                 fourcc = cv2.VideoWriter_fourcc(*"mp4v")
                 video = cv2.VideoWriter(str(out / "video.mp4"), fourcc, spec.fps, (W, H))
             video.write(bgr)
+        elif spec.frame_format == "jpeg":
+            cv2.imwrite(str(out / "frames" / f"{i:06d}.jpg"), bgr, [cv2.IMWRITE_JPEG_QUALITY, 90])
         else:
             cv2.imwrite(str(out / "frames" / f"{i:06d}.png"), bgr)
-        if spec.masks or i == 0:
+        if "masks" in want and (spec.masks or i == 0):
             cv2.imwrite(str(out / "masks" / f"{i:06d}.png"), mask.astype(np.uint8) * 255)
-        cv2.imwrite(str(out / "hand_masks" / f"{i:06d}.png"), (which == 2).astype(np.uint8) * 255)
+        if "hand_masks" in want:
+            hand = (which == 2).astype(np.uint8) * 255
+            cv2.imwrite(str(out / "hand_masks" / f"{i:06d}.png"), hand)
+    if "box.json" in want:
+        ys, xs = np.nonzero(truth_masks[0])
+        if len(xs) == 0:
+            raise InvalidInputError("sidecars: box.json, but the object is not seen in frame 0")
+        box = [max(int(xs.min()) - 4, 0), max(int(ys.min()) - 4, 0)]
+        box += [min(int(xs.max()) + 5, W), min(int(ys.max()) + 5, H)]
+        (out / "box.json").write_text(json.dumps({"box": box}))
     if video is not None:
         video.release()
     _write_depth(out, spec, depth_true, rng)
@@ -358,15 +398,17 @@ def generate(spec: SynthSpec, out_dir: str | os.PathLike, seed: int = 0) -> Path
         noisy += _drift(rng, n, spec.hand_drift, spec.hand_drift_frames)[:, :, None]
     noisy[..., 2] += spec.hand_depth_bias  # camera z is the viewing axis
     valid = ~np.isnan(hands_cam).any(axis=-1).any(axis=-1)
-    np.savez(out / "hands.npz", keypoints=np.nan_to_num(noisy), valid=valid)
+    if "hands.npz" in want:
+        np.savez(out / "hands.npz", keypoints=np.nan_to_num(noisy), valid=valid)
     hips_sim = np.array([HUMAN_PELVIS + _HIP, HUMAN_PELVIS - _HIP])
     hips_cam = hips_sim @ T_cam_sim[:3, :3].T + T_cam_sim[:3, 3]
     pelvis_cam = HUMAN_PELVIS @ T_cam_sim[:3, :3].T + T_cam_sim[:3, 3]
-    np.savez(
-        out / "body.npz",
-        hips=np.repeat(hips_cam[None], n, 0),
-        pelvis=np.repeat(pelvis_cam[None], n, 0),
-    )
+    if "body.npz" in want:
+        np.savez(
+            out / "body.npz",
+            hips=np.repeat(hips_cam[None], n, 0),
+            pelvis=np.repeat(pelvis_cam[None], n, 0),
+        )
     if spec.pose_sidecar:
         rot, trans = spec.pose_jitter
         P = T_cam_obj.copy()
@@ -378,7 +420,8 @@ def generate(spec: SynthSpec, out_dir: str | os.PathLike, seed: int = 0) -> Path
     (out / "intrinsics.json").write_text(
         json.dumps({"K": K.tolist(), "height": H, "width": W, "fps": spec.fps})
     )
-    _write_obj(out / "object.obj", vertices, faces)
+    if "object.obj" in want:
+        _write_obj(out / "object.obj", vertices, faces)
     np.savez(
         out / "truth.npz",
         hands_sim=hands_sim,
@@ -426,7 +469,15 @@ def _write_depth(out: Path, spec: SynthSpec, depth: np.ndarray, rng) -> None:
         cv2.imwrite(str(path), mm)
 
     n = len(depth)
-    noise = lambda d: np.where(d > 0, d + rng.normal(0, spec.depth_noise, d.shape), 0.0)  # noqa: E731
+    H, W = depth.shape[1:]
+
+    def noise(d: np.ndarray) -> np.ndarray:
+        sigma = spec.depth_noise + spec.depth_noise_range * d * d
+        out = np.where(d > 0, d + rng.normal(size=d.shape) * sigma, 0.0)
+        if spec.depth_holes > 0:
+            out[_holes(rng, H, W, spec.depth_holes) | _depth_edges(d, 0.02)] = 0.0
+        return out
+
     if spec.depth_chunks is None:
         for i in range(n):
             png(out / "depth" / f"{i:06d}.png", noise(depth[i]))
@@ -444,6 +495,28 @@ def _write_depth(out: Path, spec: SynthSpec, depth: np.ndarray, rng) -> None:
             png(d / f"{i:06d}.png", np.where(depth[i] > 0, a * noise(depth[i]) + b, 0.0))
         chunks.append({"start": s, "stop": e, "dir": d.name, "scale": a, "offset": b})
     (out / "depth" / "chunks.json").write_text(json.dumps({"chunks": chunks}, indent=1))
+
+
+def _holes(rng, H: int, W: int, fraction: float) -> np.ndarray:
+    """``(H, W)`` bool blobs covering about ``fraction`` of the image: smooth noise (bilinear
+    upsampling of a 1/8-resolution grid) thresholded at its ``fraction`` quantile."""
+    import cv2
+
+    coarse = rng.normal(size=(max(H // 8, 2), max(W // 8, 2)))
+    field = cv2.resize(coarse, (W, H), interpolation=cv2.INTER_LINEAR)
+    return field < np.quantile(field, fraction)
+
+
+def _depth_edges(d: np.ndarray, jump: float) -> np.ndarray:
+    """``(H, W)`` bool pixels whose depth differs by more than ``jump`` from a 4-neighbour."""
+    e = np.zeros(d.shape, bool)
+    dy = np.abs(np.diff(d, axis=0)) > jump
+    dx = np.abs(np.diff(d, axis=1)) > jump
+    e[1:] |= dy
+    e[:-1] |= dy
+    e[:, 1:] |= dx
+    e[:, :-1] |= dx
+    return e
 
 
 def _write_obj(path: Path, vertices: np.ndarray, faces: np.ndarray) -> None:

@@ -1,0 +1,174 @@
+"""Meshes from RGB-D recordings without one: TSDF fusion, the closed mesh, and the synthetic
+generator's real-camera options, measured against the generator's truth."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from dexman import geom, perception
+from dexman.errors import DemoError, InvalidInputError
+from dexman.sources import load_demo, synthetic
+from tests.conftest import YCB_DIR
+
+cv2 = pytest.importorskip("cv2")
+pytest.importorskip("skimage")
+SMALL = dict(frames=30, image_size=(180, 240))
+
+
+def posed(v, T):
+    return v @ T[:3, :3].T + T[:3, 3]
+
+
+def reconstructed(path):
+    """Perceives the demo at ``path`` and measures its mesh and poses against the truth."""
+    t = dict(np.load(Path(path) / "truth.npz"))
+    tr = perception.perceive(load_demo(path))
+    ch = geom.chamfer(
+        posed(tr.vertices, tr.T_cam_obj[0]),
+        tr.faces,
+        posed(t["vertices"], t["T_cam_obj"][0]),
+        t["faces"],
+    )
+    err = geom.add_s(tr.T_cam_obj, t["T_cam_obj"], t["vertices"], align=True)
+    return tr, ch, float(geom.auc(err, 0.10))
+
+
+def test_fusion_carves_free_space_and_names_bad_input():
+    K = np.array([[100.0, 0, 31.5], [0, 100.0, 23.5], [0, 0, 1]])
+    depth = np.full((1, 48, 64), 0.5)
+    labels = np.zeros((1, 48, 64), np.uint8)
+    labels[0, 20:28, 28:36] = geom.OBJECT
+    T = np.eye(4)[None]
+    fz = geom.fuse_tsdf(depth, labels, T, K, [-0.02, -0.02, 0.46], 0.004, (11, 11, 21), 0.01)
+    assert fz.tsdf.shape == fz.weight.shape == fz.free.shape == (11, 11, 21)
+    ij = (5, 5)  # on the optical axis, inside the object's pixels
+    z = fz.centres([[*ij, k] for k in range(21)])[:, 2]
+    seen = fz.weight[ij] > 0
+    # In front of the surface at 0.5 m the distance is positive, behind it negative.
+    assert (fz.tsdf[ij][seen & (z < 0.495)] > 0).all() and (
+        fz.tsdf[ij][seen & (z > 0.505)] < 0
+    ).all()
+    # Off the object's pixels, in front of the background: free.
+    assert fz.free[0, 0, 0] == 1 and fz.weight[0, 0, 0] == 0
+    with pytest.raises(InvalidInputError, match="labels"):
+        geom.fuse_tsdf(depth, labels + 3, T, K, [0, 0, 0], 0.004, (4, 4, 4), 0.01)
+    with pytest.raises(InvalidInputError, match="T_cam_vol"):
+        geom.fuse_tsdf(
+            depth, labels, np.eye(4)[None].repeat(2, 0), K, [0, 0, 0], 0.004, (4,) * 3, 0.01
+        )
+    with pytest.raises(InvalidInputError, match="dims"):
+        geom.fuse_tsdf(depth, labels, T, K, [0, 0, 0], 0.004, (0, 4, 4), 0.01)
+
+
+def test_chamfer_measures_surface_distance():
+    import trimesh
+
+    box = trimesh.creation.box(extents=(0.06, 0.06, 0.06))
+    v, f = np.asarray(box.vertices), np.asarray(box.faces, np.int64)
+    assert geom.chamfer(v, f, v, f).symmetric < 1e-9
+    # A copy 2 mm along x: the two x faces are 2 mm off, the other faces' points are not.
+    ch = geom.chamfer(v + np.array([0.002, 0, 0]), f, v, f, n=20_000)
+    assert 0.0005 < ch.a_to_b < 0.001 and ch.b_to_a == pytest.approx(ch.a_to_b, rel=0.1)
+
+
+@pytest.mark.parametrize(
+    "spec",
+    [
+        dict(object="box"),
+        dict(object="cylinder", size=(0.06, 0.06, 0.1)),
+        dict(hands=2, size=(0.2, 0.06, 0.06)),
+    ],
+    ids=["box", "cylinder", "two_hands"],
+)
+def test_a_demo_without_a_mesh_gets_a_closed_one_from_its_depth(spec, tmp_path):
+    sidecars = tuple(s for s in synthetic.SIDECARS if s != "object.obj")
+    p = synthetic.generate(synthetic.SynthSpec(**SMALL, **spec, sidecars=sidecars), tmp_path / "d")
+    tr, ch, auc = reconstructed(p)
+    assert any("reconstructed from depth" in n for n in tr.notes)
+    assert ch.symmetric < 0.005, ch
+    assert auc > 0.95
+    import trimesh
+
+    mesh = trimesh.Trimesh(tr.vertices, tr.faces)
+    assert mesh.is_watertight and mesh.volume > 0
+    # Its volume is the object's within a fifth (the unseen sides are closed, not inflated).
+    t = np.load(p / "truth.npz")
+    true_volume = trimesh.Trimesh(t["vertices"], t["faces"]).volume
+    assert mesh.volume == pytest.approx(true_volume, rel=0.2)
+
+
+@pytest.mark.skipif(not YCB_DIR.is_dir(), reason="needs ../shared/assets/ycb")
+def test_a_ycb_object_is_reconstructed_within_5_mm(tmp_path):
+    spec = synthetic.SynthSpec(
+        **SMALL,
+        object=str(YCB_DIR / "006_mustard_bottle_textured.obj"),
+        size=(0.06, 0.06, 0.12),
+        sidecars=("masks", "hand_masks", "hands.npz", "body.npz"),
+    )
+    _, ch, auc = reconstructed(synthetic.generate(spec, tmp_path / "d"))
+    assert ch.symmetric < 0.005, ch
+    assert auc > 0.95
+
+
+def test_the_generator_writes_what_a_real_camera_gives(tmp_path):
+    spec = synthetic.SynthSpec(
+        **SMALL,
+        frame_format="jpeg",
+        depth_holes=0.05,
+        depth_noise_range=0.003,
+        sidecars=("hands.npz", "box.json"),
+    )
+    p = synthetic.generate(spec, tmp_path / "d")
+    names = {q.name for q in p.iterdir()}
+    assert {"frames", "depth", "intrinsics.json", "box.json", "hands.npz"} <= names
+    assert not names & {"masks", "hand_masks", "object.obj", "body.npz"}
+    assert all(f.suffix == ".jpg" for f in (p / "frames").iterdir())
+    d = load_demo(p)
+    assert d.first_box() is not None and d.mesh() is None and d.masks() is None
+    depth = d.depth()
+    t = np.load(p / "truth.npz")
+    true = t["depth"]
+    covered = true > 0
+    lost = ((depth == 0) & covered).sum() / covered.sum()
+    assert 0.05 <= lost < 0.2  # the blobs, plus the depth edges
+    # The noise grows with range: farther pixels scatter more about the truth.
+    ok = covered & (depth > 0)
+    err, z = (depth - true)[ok], true[ok]
+    near, far = z < np.quantile(z, 0.2), z > np.quantile(z, 0.8)
+    assert err[far].std() > 1.2 * err[near].std()
+
+
+def test_bad_real_camera_options_are_refused():
+    for bad in [
+        dict(frame_format="tiff"),
+        dict(depth_holes=1.0),
+        dict(depth_noise_range=-1.0),
+        dict(sidecars=("object.obj", "poses")),
+    ]:
+        with pytest.raises(InvalidInputError):
+            synthetic.SynthSpec(**bad)
+
+
+def test_a_false_body_far_from_the_object_is_ignored(tmp_path, monkeypatch):
+    src = synthetic.generate(synthetic.SynthSpec(**SMALL), tmp_path / "d")
+    (src / "body.npz").unlink()
+    hips = np.array([[0.1, 0.0, 4.0], [-0.1, 0.0, 4.0]])
+    monkeypatch.setattr(perception, "detect_body", lambda frames, K: (hips, hips.mean(axis=0)))
+    tr = perception.perceive(load_demo(src))
+    assert any("beyond reach" in n for n in tr.notes)
+    assert any("no pelvis" in n for n in tr.notes)
+
+
+def test_a_demo_whose_object_is_never_seen_with_depth_names_it(tmp_path):
+    sidecars = tuple(s for s in synthetic.SIDECARS if s != "object.obj")
+    p = synthetic.generate(synthetic.SynthSpec(**SMALL, sidecars=sidecars), tmp_path / "d")
+    for f in (p / "depth").iterdir():
+        d = cv2.imread(str(f), cv2.IMREAD_UNCHANGED)
+        m = cv2.imread(str(p / "masks" / f.name), cv2.IMREAD_GRAYSCALE) > 0
+        d[m] = 0
+        cv2.imwrite(str(f), d)
+    with pytest.raises(DemoError, match="no object mesh"):
+        perception.perceive(load_demo(p))
