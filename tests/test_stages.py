@@ -104,12 +104,13 @@ def test_the_config_hash_is_stable_and_follows_every_setting():
     cfg = stages.PipelineConfig()
     # The hash names existing stage caches and tags written episodes: it changes only when a
     # setting is added or changed (update it then), never by itself.
-    assert cfg.hash() == "696a995c1b83"
-    assert stages.config.PRESETS["demo"].hash() == "22bcb304ff17"  # 48 updates
+    assert cfg.hash() == "edc30e2daade"
+    assert stages.config.PRESETS["demo"].hash() == "21f166937a6c"  # 48 updates
     again = stages.PipelineConfig.from_dict(cfg.to_dict())
     assert again == cfg and again.hash() == cfg.hash()
     for change in ({"seed": 1}, {"rollouts": 3}, {"place": False}, {"robot": "x.xml"},
-                   {"perception": {"icp_iterations": 5}}, {"train": {"updates": 2}}):  # fmt: skip
+                   {"perception": {"icp_iterations": 5}}, {"perception": {"depth": "x"}},
+                   {"train": {"updates": 2}}):  # fmt: skip
         assert stages.PipelineConfig.from_dict(cfg.to_dict() | change).hash() != cfg.hash()
     with pytest.raises(InvalidInputError, match="robot"):
         stages.PipelineConfig(robot="")

@@ -8,6 +8,7 @@ file and exit with status 2; nothing is left half-written.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import signal
 import sys
@@ -61,7 +62,7 @@ def _perceive(args) -> int:
 
     t0 = time.perf_counter()
     demo = load_demo(args.demo)
-    cfg = perception.PerceptionConfig(method=args.method)
+    cfg = _estimators(args, perception.PerceptionConfig(method=args.method))
     track = perception.perceive(demo, cfg, log=lambda m: print(f"  {m}"))
     out = Path(args.out)
     track.save(out)
@@ -74,6 +75,7 @@ def _perceive(args) -> int:
         "mean_confidence": float(np.mean(track.confidence)),
         "object_scale": track.scale,
         "table_height": track.table_height,
+        "provenance": track.provenance,
         "notes": track.notes,
         "timings_s": track.timings,
         "seconds": time.perf_counter() - t0,
@@ -83,9 +85,29 @@ def _perceive(args) -> int:
         f"{demo.name}: {track.num_frames} frames, hands in {report['hands_detected']:.0%}, "
         f"object pose valid in {report['pose_valid']:.0%} -> {out}"
     )
+    for k, v in track.provenance.items():
+        print(f"  {k}: {v}")
     for n in track.notes:
         print(f"  note: {n}")
     return 0
+
+
+def _estimator_flags(p) -> None:
+    """The perception estimator options of ``perceive`` and ``curate``."""
+    g = p.add_argument_group("estimators (dexman.perception.estimators)")
+    g.add_argument("--hands", help="auto (hands.npz, else mediapipe), sidecar or a name")
+    g.add_argument("--depth", help="auto (depth/), sidecar or a name (depth-anything)")
+    g.add_argument("--masks", help="auto (masks/, else grabcut), sidecar or a name (sam2)")
+    g.add_argument("--depth-model", help="the depth estimator's weights: a folder or hub id")
+    g.add_argument("--mask-model", help="the masks estimator's weights: a folder or hub id")
+    g.add_argument("--device", help="where the estimators run (a torch device; default cpu)")
+
+
+def _estimators(args, cfg):
+    """``cfg`` (a PerceptionConfig) with the estimator flags that were given."""
+    keys = ("hands", "depth", "masks", "depth_model", "mask_model", "device")
+    given = {k: getattr(args, k) for k in keys if getattr(args, k, None) is not None}
+    return dataclasses.replace(cfg, **given) if given else cfg
 
 
 def _load_track(src: Path):
@@ -138,6 +160,7 @@ def _curate(args) -> int:
     from dexman import curate
 
     cfg = _config(args, curate.PRESETS, curate.CurateConfig)
+    cfg = dataclasses.replace(cfg, perception=_estimators(args, cfg.perception))
     names = () if args.cameras == "none" else tuple(n for n in args.cameras.split(",") if n)
     try:
         h, w = (int(v) for v in args.image_size.lower().split("x"))
@@ -236,6 +259,7 @@ def main(argv: list[str] | None = None) -> int:
         help="the camera views of every episode, comma-separated, or none",
     )
     c.add_argument("--image-size", default="96x128", help="HEIGHTxWIDTH of the views, pixels")
+    _estimator_flags(c)
     c.set_defaults(run=_curate)
     i = sub.add_parser("inspect", help="what a skill dataset holds")
     i.add_argument("dataset")
@@ -261,6 +285,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("demo", help="a demo folder, a video file or a mocap .npz")
     p.add_argument("--out", required=True)
     p.add_argument("--method", default="ours", choices=["ours", "tracks", "refine"])
+    _estimator_flags(p)
     p.set_defaults(run=_perceive)
     t = sub.add_parser("train", help="train a residual policy for a demo")
     t.add_argument("source", help="a demo, a perception output folder, or a run to resume")

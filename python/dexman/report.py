@@ -16,8 +16,9 @@ def row(res, metrics: dict, episodes: int) -> dict:
     """A demo's report row: ``demo``, ``source``, ``digest`` (of its content), ``stage``
     reached, ``success_rate``, ``E_r`` (rad), ``E_t`` (m), ``baseline_success_rate``,
     ``mask_iou``, ``episodes`` (its episodes in the dataset), ``seconds`` (wall),
-    ``stage_seconds``, ``error`` (None when it got through) and ``note`` (why a demo was
-    skipped)."""
+    ``stage_seconds``, ``error`` (None when it got through), ``note`` (why a demo was
+    skipped) and ``provenance`` (what produced each perceived quantity:
+    :attr:`~dexman.perception.HandObjectTrack.provenance`)."""
     return {
         "demo": res.demo,
         "source": res.source,
@@ -33,6 +34,7 @@ def row(res, metrics: dict, episodes: int) -> dict:
         "stage_seconds": res.times,
         "error": res.error,
         "note": res.note,
+        "provenance": metrics.get("provenance"),
     }
 
 

@@ -32,11 +32,13 @@ import numpy as np
 from dexman import geom
 from dexman import robot as robot_mod
 from dexman.errors import DemoError
+from dexman.perception import estimators
 from dexman.perception.align import align_scene, scene_axes, table_points
-from dexman.perception.depth import align_depth_chunks, hand_depth_scale
+from dexman.perception.depth import align_depth_chunks, disparity_to_depth, hand_depth_scale
 from dexman.perception.hands import detect_body, detect_hands
 from dexman.perception.masks import box_mask, propagate_mask
 from dexman.perception.pose import initial_pose, track_poses
+from dexman.perception.reconstruct import reconstruct_object
 from dexman.perception.track import HandObjectTrack, PerceptionConfig
 from dexman.sources import Demo, MocapDemo
 
@@ -48,10 +50,100 @@ __all__ = [
     "box_mask",
     "detect_body",
     "detect_hands",
+    "disparity_to_depth",
+    "estimators",
     "hand_depth_scale",
     "perceive",
     "propagate_mask",
+    "reconstruct_object",
 ]
+
+
+def _hands(demo, frames, cfg):
+    """``(keypoints, valid, provenance)`` by ``cfg.hands``."""
+    name = cfg.hands
+    if name in ("auto", "sidecar"):
+        sidecar = demo.hands()
+        if sidecar is not None:
+            return (*sidecar, "hands.npz")
+        if name == "sidecar":
+            raise DemoError(f"{demo.path}: hands=sidecar, but there is no hands.npz")
+        name = "mediapipe"
+    est = estimators.create("hands", name, device=cfg.device)
+    kp, valid = est(frames, demo.K)
+    return kp, valid, getattr(est, "source", name)
+
+
+def _masks(demo, frames, cfg):
+    """``((T, H, W) bool masks, provenance)`` by ``cfg.masks``: a full ``masks/`` is used as it
+    is unless an estimator is named; otherwise its first mask (or ``box.json`` by GrabCut)
+    prompts the tracker."""
+    given = demo.masks()
+    if cfg.masks in ("auto", "sidecar") and given is not None and len(given) > 1:
+        return given, "masks/"
+    if cfg.masks == "sidecar":
+        raise DemoError(f"{demo.path}: masks=sidecar, but masks/ does not hold every frame")
+    if given is not None:
+        first, prompt = given[0], "the first of masks/"
+    elif demo.first_box() is not None:
+        first, prompt = box_mask(frames[0], demo.first_box()), "box.json by GrabCut"
+    else:
+        raise DemoError(
+            f"{demo.path}: no object mask (masks/ with at least the first frame, or box.json)"
+        )
+    name = "grabcut" if cfg.masks in ("auto", "sidecar") else cfg.masks
+    est = estimators.create("masks", name, cfg.mask_model, cfg.device)
+    masks = np.asarray(est(frames, first), bool)
+    if masks.shape != (demo.num_frames, demo.height, demo.width):
+        raise DemoError(f"{demo.path}: the masks estimator {name} gave shape {masks.shape}")
+    return masks, f"{getattr(est, 'source', name)}: propagated from {prompt}"
+
+
+def _depth(demo, frames, masks, hand_masks, cfg):
+    """``(depth or disparity (T, H, W), provenance, relative)`` by ``cfg.depth``."""
+    if cfg.depth in ("auto", "sidecar"):
+        depth = demo.depth()
+        if depth is not None:
+            return depth, "depth/" if demo.has("depth") else "depth.npz", False
+        chunks = demo.depth_chunks()
+        if chunks is not None:
+            regions = masks | (hand_masks if hand_masks is not None else False)
+            depth, _maps = align_depth_chunks(chunks, regions, demo.num_frames)
+            return depth, f"depth/ chunks: {len(chunks)} chunks aligned (App. A.1)", False
+        raise DemoError(
+            f"{demo.path}: no depth (depth/ or depth.npz): needed to lift tracks; or name a "
+            "depth estimator (--depth depth-anything, pip install 'dexman[estimators]')"
+        )
+    est = estimators.create("depth", cfg.depth, cfg.depth_model, cfg.device)
+    out = est(frames)
+    if out.values.shape != (demo.num_frames, demo.height, demo.width):
+        raise DemoError(
+            f"{demo.path}: the depth estimator {cfg.depth} gave shape {out.values.shape}"
+        )
+    return np.asarray(out.values, np.float64), out.source, out.kind == "disparity"
+
+
+MAX_REACH = 1.2
+"""Farthest a person's pelvis can be from the object they handle, metres (an arm's reach and
+a lean); a body detection farther away is a false one."""
+
+
+def _reconstruct(demo, gray, depth, masks, hand_masks, cfg):
+    """The object's mesh and poses from the depth, for a demo without a mesh."""
+    table_pts = table_points(depth[0], masks[0], hand_masks, demo.K)
+    if len(table_pts) < 50:
+        raise DemoError(
+            f"{demo.path}: no object mesh (object.obj), and too little table in the first "
+            "frame's depth to reconstruct one on"
+        )
+    plane = geom.fit_plane_ransac(table_pts, cfg.table_threshold, seed=cfg.seed)
+    _, forward = scene_axes(depth[0], masks[0], hand_masks, demo, cfg)
+    try:
+        return reconstruct_object(
+            gray, depth, masks, hand_masks, demo.K, plane.normal, plane.offset, forward, cfg
+        )
+    except DemoError as exc:
+        raise DemoError(f"{demo.path}: no object mesh (object.obj), and {exc}") from exc
 
 
 def perceive(
@@ -76,74 +168,75 @@ def perceive(
     say = log or (lambda msg: None)
     notes: list[str] = []
     timings: dict[str, float] = {}
+    prov: dict[str, str] = {}
     if not demo.intrinsics_given:
         notes.append("no intrinsics.json: assumed a 60° horizontal field of view")
+    prov["intrinsics"] = (
+        "intrinsics.json" if demo.intrinsics_given else "assumed: 60° horizontal field of view"
+    )
     t0 = time.perf_counter()
     frames = demo.read_frames()
     gray = np.stack([cv2.cvtColor(f, cv2.COLOR_RGB2GRAY) for f in frames])
     timings["read"] = time.perf_counter() - t0
     # Hands.
     t0 = time.perf_counter()
-    sidecar = demo.hands()
-    if sidecar is not None:
-        hands, hand_valid = sidecar
-    else:
-        hands, hand_valid = detect_hands(frames, demo.K)
-        notes.append("hands: MediaPipe")
+    hands, hand_valid, prov["hands"] = _hands(demo, frames, cfg)
+    if prov["hands"] != "hands.npz":
+        notes.append(f"hands: {prov['hands']}")
     if not hand_valid.any():
-        raise DemoError(f"{demo.path}: no hand found in any frame")
+        raise DemoError(f"{demo.path}: no hand found in any frame (hands: {prov['hands']})")
     timings["hands"] = time.perf_counter() - t0
     say(f"hands: {hand_valid.any(axis=1).mean():.0%} of frames")
     # Masks.
     t0 = time.perf_counter()
-    masks = demo.masks()
-    if masks is None and demo.first_box() is not None:
-        masks = box_mask(frames[0], demo.first_box())[None]
-        notes.append("masks: the first from box.json by GrabCut")
-    if masks is None:
-        raise DemoError(
-            f"{demo.path}: no object mask (masks/ with at least the first frame, or box.json)"
-        )
-    if len(masks) == 1:
-        masks = propagate_mask(gray, masks[0], frames)
-        notes.append("masks: propagated from the first frame")
+    masks, prov["masks"] = _masks(demo, frames, cfg)
+    if prov["masks"] != "masks/":
+        notes.append(f"masks: {prov['masks']}")
     hand_masks = demo.masks("hand_masks")
     if hand_masks is not None and len(hand_masks) != demo.num_frames:
         hand_masks = None
+    prov["hand_masks"] = "hand_masks/" if hand_masks is not None else "none"
     timings["masks"] = time.perf_counter() - t0
     # Depth.
     t0 = time.perf_counter()
-    depth = demo.depth()
-    chunked = False
-    if depth is None:
-        chunks = demo.depth_chunks()
-        if chunks is None:
-            raise DemoError(f"{demo.path}: no depth (depth/ or depth.npz): needed to lift tracks")
-        regions = masks | (hand_masks if hand_masks is not None else False)
-        depth, _maps = align_depth_chunks(chunks, regions, demo.num_frames)
-        chunked = True
-        notes.append(f"depth: {len(chunks)} chunks aligned")
+    depth, prov["depth"], relative = _depth(demo, frames, masks, hand_masks, cfg)
+    chunked = prov["depth"].startswith("depth/ chunks")
+    if relative:
+        depth, (a, b) = disparity_to_depth(depth, hands, hand_valid, demo.K, hand_masks)
+        prov["depth"] += " (relative; metric by the hands, App. A.2)"
+        notes.append(f"depth: {prov['depth']}, 1/z = {a:.4g} d + {b:.4g}")
+    elif prov["depth"] != "depth/":
+        notes.append(f"depth: {prov['depth']}")
     rescale = cfg.rescale_by_hand if cfg.rescale_by_hand is not None else chunked
     if rescale and hand_masks is not None:
         scale = hand_depth_scale(hands, hand_valid, depth, hand_masks, demo.K)
         if scale is not None:
             depth = depth * scale
             notes.append(f"depth: rescaled by the hand x{scale:.3f}")
+            prov["depth"] += f", rescaled by the hand x{scale:.3f}"
     timings["depth"] = time.perf_counter() - t0
     # Object.
     t0 = time.perf_counter()
     mesh = demo.mesh()
-    if mesh is None:
-        raise DemoError(f"{demo.path}: no object mesh (object.obj)")
-    vertices, faces = mesh
     poses_sidecar = demo.poses()
     scale = 1.0
-    if poses_sidecar is not None:
+    prov["mesh"] = "object.obj" if mesh is not None else "reconstructed from the depth (TSDF)"
+    prov["object_poses"] = (
+        "poses.npz" if mesh is not None and poses_sidecar is not None
+        else f"tracked ({cfg.method}: point tracks, RANSAC Kabsch, ICP)"
+    )  # fmt: skip
+    if mesh is None:
+        rec = _reconstruct(demo, gray, depth, masks, hand_masks, cfg)
+        vertices, faces, T_cam_obj, conf = rec.vertices, rec.faces, rec.T_cam_obj, rec.confidence
+        notes.extend(rec.notes)
+    elif poses_sidecar is not None:
+        vertices, faces = mesh
         T_cam_obj = poses_sidecar
         model = geom.sample_surface(vertices, faces, cfg.model_points, cfg.seed)
         conf = np.ones(len(T_cam_obj))
         notes.append("object poses: sidecar")
     else:
+        vertices, faces = mesh
         first = next(
             (i for i in range(demo.num_frames) if masks[i].sum() >= cfg.min_object_pixels), None
         )
@@ -170,14 +263,24 @@ def perceive(
     table_pts = table_points(depth[0], masks[0], hand_masks, demo.K)
     body = demo.body()
     hips = pelvis = None
+    centre = (T_cam_obj[0] @ np.r_[vertices.mean(axis=0) * scale, 1.0])[:3]
+    prov["body"] = "none"
     if body is not None:
         hips, pelvis = np.nanmedian(body[0], axis=0), np.nanmedian(body[1], axis=0)
+        prov["body"] = "body.npz"
     else:
         found = detect_body(frames, demo.K)
         if found is not None:
-            hips, pelvis = found
-            notes.append("hips and pelvis: MediaPipe Pose")
-    centre = (T_cam_obj[0] @ np.r_[vertices.mean(axis=0) * scale, 1.0])[:3]
+            far = float(np.linalg.norm(found[1] - centre))
+            if far <= MAX_REACH:
+                hips, pelvis = found
+                notes.append("hips and pelvis: MediaPipe Pose")
+                prov["body"] = "mediapipe pose"
+            else:
+                notes.append(
+                    f"hips and pelvis: MediaPipe Pose found a person {far:.2f} m from the "
+                    f"object, beyond reach ({MAX_REACH} m); ignored"
+                )
     r = robot if isinstance(robot, robot_mod.Robot) else robot_mod.load(robot)
     T_sim_cam, table_height = align_scene(table_pts, hips, pelvis, centre, cfg, notes, r.pelvis())
     timings["scene"] = time.perf_counter() - t0
@@ -198,4 +301,5 @@ def perceive(
         notes,
         timings,
         masks.astype(bool),
+        prov,
     )

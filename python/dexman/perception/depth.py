@@ -8,7 +8,7 @@ import numpy as np
 from dexman import geom
 from dexman.errors import InvalidInputError
 
-__all__ = ["FINGER_RADIUS", "align_depth_chunks", "hand_depth_scale"]
+__all__ = ["FINGER_RADIUS", "align_depth_chunks", "disparity_to_depth", "hand_depth_scale"]
 
 FINGER_RADIUS = 0.009
 """Half a finger's thickness, metres: keypoints are joint centres, depth sees the skin."""
@@ -76,3 +76,94 @@ def hand_depth_scale(hands, valid, depth, hand_masks, K, max_frames: int = 15) -
         if len(pts) > 50 and len(kp):
             ratios.append((np.median(kp[:, 2]) - FINGER_RADIUS) / np.median(pts[:, 2]))
     return float(np.median(ratios)) if ratios else None
+
+
+def disparity_to_depth(
+    disparity: np.ndarray,
+    hands: np.ndarray,
+    valid: np.ndarray,
+    K: np.ndarray,
+    hand_masks: np.ndarray | None = None,
+    tolerance: float = 0.01,
+) -> tuple[np.ndarray, tuple[float, float]]:
+    """Metric depth from a relative inverse depth (a monocular estimator's disparity, known up
+    to scale and shift), its metric scale taken from the metric hands as App. A.2 intends.
+
+    At each detected hand keypoint's pixel, ``1 / (z − FINGER_RADIUS) ≈ a · D + b`` (the
+    keypoint is a joint centre, the depth map sees the skin), fitted over all frames by RANSAC
+    on pairs of samples and then least squares on the samples whose depth it explains within
+    ``tolerance`` metres: keypoints hidden behind the object or by the hand itself sample a
+    nearer surface and are left out.
+
+    Args:
+        disparity: ``(T, H, W)`` relative inverse depth, larger nearer.
+        hands: ``(T, 2, 21, 3)`` camera-frame keypoints, metres; ``valid (T, 2)``.
+        K: ``(3, 3)`` intrinsics.
+        hand_masks: ``(T, H, W)`` bool, optional: only keypoints whose pixel shows the hand
+            are used. Without them, fingers hidden behind the object (a grasp's far side)
+            sample the object's nearer depth and bias the fit.
+
+    Returns:
+        ``depth (T, H, W)`` metres (0 where the fit gives no positive depth) and ``(a, b)``.
+
+    Raises:
+        DemoError: too few hand keypoints fall inside the frames, or the fit is not a depth.
+    """
+    from dexman.errors import DemoError
+
+    _, H, W = disparity.shape
+    t, h = np.nonzero(valid)
+    kp = hands[t, h].reshape(-1, 3)
+    frame = np.repeat(t, 21)
+    z = kp[:, 2] - FINGER_RADIUS
+    uvw = kp @ np.asarray(K).T
+    ok = (z > 0.05) & np.isfinite(uvw).all(axis=1)
+    u = np.round(uvw[ok, 0] / uvw[ok, 2]).astype(int)
+    v = np.round(uvw[ok, 1] / uvw[ok, 2]).astype(int)
+    inside = (u >= 0) & (u < W) & (v >= 0) & (v < H)
+    f, u, v, y = frame[ok][inside], u[inside], v[inside], 1.0 / z[ok][inside]
+    if hand_masks is not None:
+        seen = hand_masks[f, v, u]
+        f, u, v, y = f[seen], u[seen], v[seen], y[seen]
+    d = disparity[f, v, u]
+    if len(d) < 20:
+        raise DemoError(
+            f"depth: a relative depth estimator takes its scale from the hands, and only "
+            f"{len(d)} hand keypoints fall inside the frames (20 needed)"
+        )
+    A = np.c_[d, np.ones_like(d)]
+    z_obs = 1.0 / y
+
+    def inliers(c):
+        inv = A @ c
+        return (inv > 0) & (np.abs(1.0 / np.where(inv > 0, inv, 1.0) - z_obs) <= tolerance)
+
+    # RANSAC over pairs of samples, then least squares on the largest consensus: a quarter of
+    # the keypoints can show another part of the hand in front (the thumb over the palm).
+    rng = np.random.default_rng(0)
+    best = np.ones(len(d), bool)
+    best_count = -1
+    for _ in range(300):
+        i, j = rng.choice(len(d), 2, replace=False)
+        if abs(d[i] - d[j]) < 1e-12:
+            continue
+        a_ = (y[i] - y[j]) / (d[i] - d[j])
+        keep = inliers(np.array([a_, y[i] - a_ * d[i]]))
+        if keep.sum() > best_count:
+            best, best_count = keep, int(keep.sum())
+    keep = best if best_count >= 10 else np.ones(len(d), bool)
+    for _ in range(3):
+        coef = np.linalg.lstsq(A[keep], y[keep], rcond=None)[0]
+        new = inliers(coef)
+        if new.sum() < 10 or (new == keep).all():
+            break
+        keep = new
+    a, b = float(coef[0]), float(coef[1])
+    if not a > 0:
+        raise DemoError(
+            f"depth: the estimator's disparity does not grow towards the hands (1/z = {a:.3g} d "
+            f"+ {b:.3g}); is it a depth rather than a disparity?"
+        )
+    inv = a * disparity + b
+    depth = np.where(inv > 1e-3, 1.0 / np.maximum(inv, 1e-3), 0.0)
+    return depth, (a, b)

@@ -41,6 +41,23 @@ class PerceptionConfig:
     rescale_by_hand: bool | None = None
     """Apply the App. A.2 hand-width rescale (default: when depth comes in chunks)."""
     seed: int = 0
+    hands: str = "auto"
+    """The hand estimator (:mod:`dexman.perception.estimators`): ``"auto"`` reads
+    ``hands.npz`` when the demo has it and runs ``"mediapipe"`` otherwise; ``"sidecar"``
+    requires the file; any other name runs that estimator."""
+    depth: str = "auto"
+    """The depth source: ``"auto"`` (or ``"sidecar"``) reads ``depth/`` or ``depth.npz``;
+    an estimator's name (``"depth-anything"``) estimates it from the frames."""
+    masks: str = "auto"
+    """The object masks: ``"auto"`` reads a full ``masks/`` and otherwise propagates the first
+    mask (or ``box.json``'s) with ``"grabcut"``; ``"sidecar"`` requires a full ``masks/``;
+    an estimator's name (``"sam2"``) propagates the first mask with it."""
+    depth_model: str | None = None
+    """The depth estimator's weights: a folder or hub id (default: its own)."""
+    mask_model: str | None = None
+    """The masks estimator's weights: a folder or hub id (default: its own)."""
+    device: str = "cpu"
+    """Where the estimators run (a torch device)."""
 
     def __post_init__(self) -> None:
         if self.method not in ("ours", "tracks", "refine"):
@@ -49,6 +66,9 @@ class PerceptionConfig:
             raise InvalidInputError("kabsch_threshold and icp_distance: metres in (0, 1)")
         if not self.scales or min(self.scales) <= 0:
             raise InvalidInputError(f"scales: positive, got {self.scales}")
+        for k in ("hands", "depth", "masks", "device"):
+            if not (isinstance(getattr(self, k), str) and getattr(self, k)):
+                raise InvalidInputError(f"{k}: an estimator name, got {getattr(self, k)!r}")
 
 
 def _unpack_masks(z: dict, meta: dict) -> np.ndarray | None:
@@ -88,6 +108,10 @@ class HandObjectTrack:
     timings: dict[str, float] = field(default_factory=dict)
     masks: np.ndarray | None = None
     """``(T, height, width)`` bool object masks the poses were fitted to (None for mocap)."""
+    provenance: dict[str, str] = field(default_factory=dict)
+    """What produced each quantity: ``intrinsics``, ``hands``, ``masks``, ``hand_masks``,
+    ``depth``, ``mesh``, ``object_poses`` and ``body``, each a sidecar's file name or an
+    estimator (with its model)."""
 
     @property
     def num_frames(self) -> int:
@@ -113,6 +137,7 @@ class HandObjectTrack:
             "scale": self.scale,
             "notes": self.notes,
             "timings": self.timings,
+            "provenance": self.provenance,
         }
         arrays = {
             k: getattr(self, k)
@@ -153,6 +178,7 @@ class HandObjectTrack:
                 meta["notes"],
                 meta["timings"],
                 _unpack_masks(z, meta),
+                meta.get("provenance", {}),
             )
         except KeyError as exc:
             raise InvalidInputError(f"{directory}: not a saved HandObjectTrack (no {exc})") from exc
@@ -182,4 +208,5 @@ class HandObjectTrack:
             th,
             1.0,
             ["mocap: no perception"],
+            provenance={"all": f"mocap: {demo.path}"},
         )

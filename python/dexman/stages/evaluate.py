@@ -137,6 +137,7 @@ def run(
     ious = [v for v in ious if v is not None]
     metrics["mask_iou"] = float(np.mean(ious)) if ious else None
     metrics["episodes"] = len(kept)
+    metrics["provenance"] = dict(track.provenance)
     metrics["mask_iou_perception"] = mask_iou(
         track, placed, placed.object_poses(track), np.arange(track.num_frames)
     )
