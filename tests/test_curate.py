@@ -544,3 +544,35 @@ def test_live_lines_show_each_demos_stage_and_updates(capsys):
     quiet = report.LiveLines(False)  # a log: nothing drawn
     quiet.update("box", "train", 1, 2)
     assert capsys.readouterr().err == "" and not quiet.bars
+
+
+def test_a_recording_as_a_camera_gives_it_goes_through(tmp_path):
+    """Only JPEG frames, depth with holes and range noise, intrinsics and the object's box in
+    the first frame (plus hands.npz: MediaPipe finds no hand in the generator's renders) go
+    through curate; the same folder without hands names what is missing, per demo."""
+    spec = synthetic.SynthSpec(
+        name="camera", frames=30, image_size=(96, 128), lift=0.0, move=(0.0, 0.0), turn=0.0,
+        frame_format="jpeg", depth_holes=0.03, depth_noise_range=0.003,
+        sidecars=("hands.npz", "box.json"),
+    )  # fmt: skip
+    videos = tmp_path / "videos"
+    p = synthetic.generate(spec, videos / "camera", seed=0)
+    for extra in ("truth.npz", "spec.json", "task.txt"):
+        (p / extra).unlink()
+    assert sorted(q.name for q in p.iterdir()) == [
+        "box.json", "depth", "frames", "hands.npz", "intrinsics.json",
+    ]  # fmt: skip
+    shutil.copytree(p, videos / "no_hands")
+    (videos / "no_hands" / "hands.npz").unlink()
+    out = tmp_path / "ds"
+    assert (
+        run_cli("curate", "--videos", videos, "--out", out, "--config", write_config(tmp_path)) == 0
+    )
+    rows = {r["demo"]: r for r in json.loads((out / "report.json").read_text())["rows"]}
+    good = rows["camera"]
+    assert good["error"] is None and good["episodes"] >= 1
+    prov = good["provenance"]
+    assert prov["mesh"].startswith("reconstructed") and "box.json" in prov["masks"]
+    assert prov["hands"] == "hands.npz" and prov["depth"] == "depth/"
+    assert "hand" in rows["no_hands"]["error"] and rows["no_hands"]["episodes"] == 0
+    assert datasets.check(out) == []

@@ -1,20 +1,24 @@
 """Perception: from a demo to metric hand and object tracks in the simulator frame (DexMan §3.2,
 App. A.1–A.4), with offline defaults for every model the paper uses.
 
-Steps (each replaced by its sidecar when the demo has one, see :mod:`dexman.sources`):
+Steps (each replaced by its sidecar when the demo has one, see :mod:`dexman.sources`; the
+estimators are chosen by name, :mod:`dexman.perception.estimators`):
 
 1. **Hands** — ``hands.npz``, or MediaPipe hand landmarks lifted to the camera frame by PnP of
    its metric world landmarks against the image landmarks with the intrinsics.
-2. **Depth** — the recording's depth; overlapping depth chunks are aligned object-centrically
+2. **Masks** — ``masks/``, or the first frame's mask (or ``box.json``'s, by GrabCut)
+   propagated by the tracked points and refined by GrabCut, or by SAM2.
+3. **Depth** — the recording's depth; overlapping depth chunks are aligned object-centrically
    (App. A.1: per chunk, an affine map fitted on the object and hand pixels of the overlap) and
-   then rescaled globally by the hand's width (App. A.2).
-3. **Masks** — ``masks/``, or the first frame's mask propagated by the tracked points and
-   refined by GrabCut.
+   then rescaled globally by the hand's width (App. A.2); or a monocular estimator's, whose
+   relative output takes its metric scale from the hands.
 4. **Object pose** — pyramidal Lucas–Kanade point tracks (re-seeded as they are lost) lifted
    with depth; a RANSAC Kabsch between consecutive frames chains the pose (App. A.3); each
    pose is refined by point-to-plane ICP of the mesh against the observed object points; the
    first pose and the mesh scale come from a search over rotations and scales scored by the
    refined fit (the Any6D step). ``method="tracks"`` and ``"refine"`` run one half only.
+   Without ``object.obj`` the mesh is reconstructed from the depth
+   (:mod:`dexman.perception.reconstruct`).
 5. **Scene alignment** (App. A.4) — table plane by RANSAC on the first frame's table points →
    gravity; hips (``body.npz``) → facing: the person's right becomes the simulator's −y, so
    the person faces +x as the robot does; pelvis → the robot's pelvis.

@@ -149,7 +149,9 @@ def _largest_component(verts, faces):
     mesh = trimesh.Trimesh(verts, faces, process=True)
     parts = mesh.split(only_watertight=False)
     if len(parts) > 1:
-        mesh = max(parts, key=lambda m: abs(m.volume) if m.is_watertight else m.area * 1e-6)
+        # Debris from mask bleed: keep the part enclosing most volume (an open part has none).
+        with np.errstate(invalid="ignore", divide="ignore"):
+            mesh = max(parts, key=lambda m: abs(m.volume) if m.is_watertight else 0.0)
     trimesh.repair.fix_normals(mesh)
     return np.asarray(mesh.vertices, np.float64), np.asarray(mesh.faces, np.int64)
 
