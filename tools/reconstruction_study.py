@@ -7,9 +7,10 @@ demos with ground truth, and prints one JSON object.
 Each spec (a ``dexman synth`` preset or a JSON spec) is generated once with every sidecar; a
 copy without ``object.obj`` is perceived beside it. Per demo: the Chamfer distance (mm) from
 the reconstructed mesh to the true one (both posed in the first frame's camera frame), the
-ADD-S AUC (0.10 m, first frame aligned) of both pipelines' poses, and whether the mesh is
-watertight. With ``--curate``, both folders also go through ``dexman curate`` (``--preset``,
-``--rollouts`` evaluation rollouts each) and the curated success rates are compared.
+ADD-S AUC (0.10 m) of both pipelines' poses, each with its own mesh against the posed truth,
+and whether the mesh is watertight. With ``--curate``, both folders also go through ``dexman
+curate`` (``--preset``, ``--rollouts`` evaluation rollouts each) and the curated success
+rates are compared.
 """
 
 from __future__ import annotations
@@ -60,8 +61,18 @@ def measure(with_mesh: Path, without: Path) -> dict:
         t["faces"],
     )
 
+    truth_pts = geom.sample_surface(t["vertices"], t["faces"], 2000, 0)
+
     def auc(tr):
-        return float(geom.auc(geom.add_s(tr.T_cam_obj, t["T_cam_obj"], t["vertices"]), 0.10))
+        """ADD-S AUC (0.10 m) with each pipeline's own model: the posed samples of its mesh
+        against the truth's posed surface, frame by frame, in the camera frame (no first-frame
+        alignment: the poses are metric, and a reconstruction's object frame is its own)."""
+        own = geom.sample_surface(tr.vertices, tr.faces, 2000, 1)
+        err = [
+            geom.nearest_vertices(posed(own, P), posed(truth_pts, G)).distance.mean()
+            for P, G in zip(tr.T_cam_obj, t["T_cam_obj"], strict=True)
+        ]
+        return float(geom.auc(np.array(err), 0.10))
 
     return {
         "chamfer_mm": round(ch.symmetric * 1000, 2),
@@ -103,6 +114,8 @@ def main() -> None:
         )
     results = []
     for name, spec in specs:
+        if "object.obj" not in spec.sidecars:
+            spec = dataclasses.replace(spec, sidecars=(*spec.sidecars, "object.obj"))
         with_mesh = synthetic.generate(spec, out / "with_mesh" / name)
         without = out / "without_mesh" / name
         shutil.rmtree(without, ignore_errors=True)

@@ -29,6 +29,7 @@ the simulator frame is z up with the robot at the origin facing +x.
 
 from __future__ import annotations
 
+import inspect
 import time
 
 import numpy as np
@@ -97,7 +98,11 @@ def _masks(demo, frames, cfg):
         )
     name = "grabcut" if cfg.masks in ("auto", "sidecar") else cfg.masks
     est = estimators.create("masks", name, cfg.mask_model, cfg.device)
-    masks = np.asarray(est(frames, first), bool)
+    takes_depth = "depth" in inspect.signature(est).parameters
+    depth = demo.depth() if takes_depth and cfg.depth in ("auto", "sidecar") else None
+    masks = np.asarray(
+        est(frames, first, depth=depth) if depth is not None else est(frames, first), bool
+    )
     if masks.shape != (demo.num_frames, demo.height, demo.width):
         raise DemoError(f"{demo.path}: the masks estimator {name} gave shape {masks.shape}")
     return masks, f"{getattr(est, 'source', name)}: propagated from {prompt}"

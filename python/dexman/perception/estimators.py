@@ -6,9 +6,10 @@ Each kind has a registry of factories (:func:`register`, :func:`create`, :func:`
   camera frame metres, valid (T, 2))``. Built in: ``"mediapipe"`` (the offline default).
 * ``depth`` — ``estimator(frames)`` → :class:`DepthEstimate`. Built in: ``"depth-anything"``,
   Depth Anything V2 (or any ``transformers`` depth-estimation model).
-* ``masks`` — ``estimator(frames, first_mask (H, W) bool)`` → ``(T, H, W)`` bool. Built in:
-  ``"grabcut"`` (point tracks and GrabCut, offline) and ``"sam2"`` (SAM2 video segmentation
-  through ``transformers``).
+* ``masks`` — ``estimator(frames, first_mask (H, W) bool)`` → ``(T, H, W)`` bool; one that
+  takes a ``depth`` keyword is also given the metric depth ``(T, H, W)`` when the demo has it.
+  Built in: ``"grabcut"`` (point tracks and GrabCut, offline) and ``"sam2"`` (SAM2 video
+  segmentation through ``transformers``).
 
 The ``transformers`` adapters (``pip install 'dexman[estimators]'``) read their weights with
 ``from_pretrained``: from a local folder (``config.json``, the weights and the preprocessor's
@@ -120,13 +121,15 @@ class GrabCutMasks:
         if model is not None:
             raise DexmanError("masks estimator grabcut: takes no model")
 
-    def __call__(self, frames: np.ndarray, first_mask: np.ndarray) -> np.ndarray:
+    def __call__(
+        self, frames: np.ndarray, first_mask: np.ndarray, depth: np.ndarray | None = None
+    ) -> np.ndarray:
         import cv2
 
         from dexman.perception.masks import propagate_mask
 
         gray = np.stack([cv2.cvtColor(f, cv2.COLOR_RGB2GRAY) for f in frames])
-        return propagate_mask(gray, first_mask, frames)
+        return propagate_mask(gray, first_mask, frames, depth)
 
 
 def _transformers(what: str):

@@ -19,11 +19,24 @@ def box_mask(rgb: np.ndarray, box: tuple[int, int, int, int]) -> np.ndarray:
     return (gc == cv2.GC_FGD) | (gc == cv2.GC_PR_FGD)
 
 
+OCCLUDER_MARGIN = 0.015
+"""How far in front of the object's previous nearest depth a pixel must be to be taken for an
+occluder (a hand over the object) and kept out of its mask, metres."""
+
+
 def propagate_mask(
-    frames_gray: np.ndarray, first: np.ndarray, frames_rgb: np.ndarray
+    frames_gray: np.ndarray,
+    first: np.ndarray,
+    frames_rgb: np.ndarray,
+    depth: np.ndarray | None = None,
 ) -> np.ndarray:
     """Object masks ``(T, H, W)`` from the first frame's: each mask is the previous one moved
-    by the similarity transform of LK-tracked points inside it, then refined by GrabCut."""
+    by the similarity transform of LK-tracked points inside it, then refined by GrabCut.
+
+    With ``depth (T, H, W)`` metres, pixels nearer than the previous mask's 5th-percentile
+    depth less :data:`OCCLUDER_MARGIN` are background for GrabCut: a hand over the object
+    differs from it in depth more than in colour, and joining it to the mask would drag the
+    mask (and the pose fitted to it) along with the hand."""
     import cv2
 
     T = len(frames_gray)
@@ -45,9 +58,19 @@ def propagate_mask(
         gc = np.full(prev.shape, cv2.GC_BGD, np.uint8)
         grown = cv2.dilate(warped.astype(np.uint8), kernel, iterations=3) > 0
         core = cv2.erode(warped.astype(np.uint8), kernel, iterations=1) > 0
+        front = np.zeros(prev.shape, bool)
+        if depth is not None:
+            seen = depth[i - 1][prev]
+            seen = seen[seen > 0]
+            if len(seen) >= 10:
+                d = depth[i]
+                front = (d > 0) & (d < np.percentile(seen, 5) - OCCLUDER_MARGIN)
         gc[grown] = cv2.GC_PR_BGD
         gc[warped] = cv2.GC_PR_FGD
         gc[core] = cv2.GC_FGD
+        gc[front & grown] = cv2.GC_BGD
+        core &= ~front
+        warped = warped & ~front
         if core.sum() > 10 and (~grown).sum() > 10:
             bgd, fgd = np.zeros((1, 65)), np.zeros((1, 65))
             bgr = np.ascontiguousarray(frames_rgb[i][..., ::-1])

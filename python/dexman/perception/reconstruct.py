@@ -42,6 +42,8 @@ class ReconstructionConfig:
     """Spacing of the seen points the tracker refines against."""
     margin: float = 0.03
     """How far past the seen points the volume reaches."""
+    mask_ring: int = 1
+    """Pixels of each mask's border left out of the fusion (see :func:`_labels`)."""
     passes: int = 2
     """1: poses from frame-to-model tracking only; 2: then tracked again against the first
     mesh and fused once more."""
@@ -82,11 +84,20 @@ def _inlier_points(points: np.ndarray) -> np.ndarray:
     return points[r <= med + 3.0 * 1.4826 * mad + 0.005]
 
 
-def _labels(masks, hand_masks, shape) -> np.ndarray:
+def _labels(masks, hand_masks, shape, ring: int) -> np.ndarray:
+    """Per-pixel fusion labels: the object's masks less a ``ring``-pixel border, which is
+    unknown (a mask that bleeds onto the table or a hand there would otherwise fuse that
+    surface into the object's), the hands occluders, the rest background."""
+    import cv2
+
     lab = np.zeros(shape, np.uint8)
     if hand_masks is not None:
         lab[hand_masks] = geom.OCCLUDER
-    lab[masks] = geom.OBJECT
+    kernel = np.ones((2 * ring + 1, 2 * ring + 1), np.uint8)
+    for i, m in enumerate(masks):
+        core = cv2.erode(m.astype(np.uint8), kernel) > 0 if ring else m
+        lab[i][m & ~core] = geom.OCCLUDER
+        lab[i][core] = geom.OBJECT
     return lab
 
 
@@ -211,7 +222,7 @@ def reconstruct_object(
     notes = []
     extent = float(np.ptp(seen0, axis=0).max())
     voxel = cfg.voxel or float(np.clip(extent / cfg.voxels_across, cfg.min_voxel, cfg.max_voxel))
-    labels = _labels(masks, hand_masks, depth.shape)
+    labels = _labels(masks, hand_masks, depth.shape, cfg.mask_ring)
     for p in range(cfg.passes):
         valid = conf >= pc.min_fitness
         if valid.sum() < 1:
