@@ -26,6 +26,7 @@ import numpy as np
 
 from dexman import geom, perception
 from dexman.cli import PRESETS
+from dexman.errors import DemoError
 from dexman.sources import load_demo, synthetic
 
 
@@ -121,7 +122,13 @@ def main() -> None:
         shutil.rmtree(without, ignore_errors=True)
         shutil.copytree(with_mesh, without)
         (without / "object.obj").unlink()
-        row = {"demo": name, **measure(with_mesh, without)}
+        try:
+            row = {"demo": name, **measure(with_mesh, without)}
+        except DemoError as exc:  # named per demo, as curate reports it
+            row = {"demo": name, "error": str(exc)}
+            print(json.dumps(row), flush=True)
+            results.append(row)
+            continue
         if args.curate:
             for key, folder in (("given_mesh", with_mesh), ("reconstructed", without)):
                 single = out / "curate_in" / key / name

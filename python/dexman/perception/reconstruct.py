@@ -44,6 +44,10 @@ class ReconstructionConfig:
     """How far past the seen points the volume reaches."""
     mask_ring: int = 1
     """Pixels of each mask's border left out of the fusion (see :func:`_labels`)."""
+    max_noise: float = 0.2
+    """Refuse a reconstruction whose depth scatter about the mesh (robust σ) exceeds this
+    fraction of the mesh's smallest extent; above half of it the mesh is kept and called
+    coarse in a note."""
     passes: int = 2
     """1: poses from frame-to-model tracking only; 2: then tracked again against the first
     mesh and fused once more."""
@@ -236,6 +240,19 @@ def reconstruct_object(
             )
             T_cam_obj = np.concatenate([np.repeat(poses[:1], first, axis=0), poses])
             conf = np.concatenate([np.zeros(first), c])
+    sigma = _scatter(depth, masks, K, T_cam_obj, valid, verts, faces)
+    smallest = float(np.ptp(verts, axis=0).min())
+    if sigma > cfg.max_noise * smallest:
+        raise DemoError(
+            f"object reconstruction: the depth scatters {sigma * 1000:.1f} mm (robust σ) about "
+            f"an object {smallest * 1000:.0f} mm across at its thinnest, too noisy for a mesh "
+            "(a camera this far, or a noisy sensor); give object.obj"
+        )
+    if sigma > 0.5 * cfg.max_noise * smallest:
+        notes.append(
+            f"object mesh: coarse: the depth scatters {sigma * 1000:.1f} mm about an object "
+            f"{smallest * 1000:.0f} mm across"
+        )
     # The origin at the mesh's centroid.
     c = verts.mean(axis=0)
     verts = verts - c
@@ -246,6 +263,14 @@ def reconstruct_object(
         f"{voxel * 1000:.1f} mm voxels, {cfg.passes} passes)"
     )
     return Reconstruction(verts, faces, T_cam_obj, conf, voxel, notes)
+
+
+def _scatter(depth, masks, K, T_cam_obj, valid, verts, faces) -> float:
+    """Robust σ (m) of the object's depth points about the mesh: the median distance over
+    0.6745, as for normal noise, so that points of a hand in the mask weigh little."""
+    pts = _seen_points(depth, masks, K, T_cam_obj, valid, per_frame=100)
+    d = geom.closest_points_on_mesh(pts, verts, faces).distance
+    return float(np.median(d) / 0.6745)
 
 
 def _seen_points(depth, masks, K, T_cam_obj, valid, per_frame: int = 400) -> np.ndarray:
