@@ -172,3 +172,14 @@ def test_a_demo_whose_object_is_never_seen_with_depth_names_it(tmp_path):
         cv2.imwrite(str(f), d)
     with pytest.raises(DemoError, match="no object mesh"):
         perception.perceive(load_demo(p))
+
+
+def test_perception_from_a_box_is_the_same_on_every_run(tmp_path):
+    """GrabCut draws its colour models from OpenCV's global RNG; seeded, the masks, the mesh
+    and the poses repeat exactly (stage caches and reruns rely on it)."""
+    sidecars = ("hands.npz", "box.json", "body.npz")
+    p = synthetic.generate(synthetic.SynthSpec(**SMALL, sidecars=sidecars), tmp_path / "d")
+    a = perception.perceive(load_demo(p))
+    b = perception.perceive(load_demo(p))
+    assert np.array_equal(a.masks, b.masks) and np.array_equal(a.T_cam_obj, b.T_cam_obj)
+    assert np.array_equal(a.vertices, b.vertices)

@@ -15,6 +15,7 @@ def box_mask(rgb: np.ndarray, box: tuple[int, int, int, int]) -> np.ndarray:
     gc = np.zeros(rgb.shape[:2], np.uint8)
     bgd, fgd = np.zeros((1, 65)), np.zeros((1, 65))
     bgr = np.ascontiguousarray(rgb[..., ::-1])
+    cv2.setRNGSeed(0)  # GrabCut seeds its colour models by k-means on OpenCV's global RNG
     cv2.grabCut(bgr, gc, (x0, y0, x1 - x0, y1 - y0), bgd, fgd, 5, cv2.GC_INIT_WITH_RECT)
     return (gc == cv2.GC_FGD) | (gc == cv2.GC_PR_FGD)
 
@@ -74,6 +75,7 @@ def propagate_mask(
         if core.sum() > 10 and (~grown).sum() > 10:
             bgd, fgd = np.zeros((1, 65)), np.zeros((1, 65))
             bgr = np.ascontiguousarray(frames_rgb[i][..., ::-1])
+            cv2.setRNGSeed(i)  # the same masks on every run (see box_mask)
             cv2.grabCut(bgr, gc, None, bgd, fgd, 2, cv2.GC_INIT_WITH_MASK)
             masks[i] = (gc == cv2.GC_FGD) | (gc == cv2.GC_PR_FGD)
         else:
