@@ -245,3 +245,34 @@ def test_a_registered_relative_depth_estimator_is_scaled_by_the_hands(tmp_path):
     err = geom.add_s(tr.T_cam_obj, t["T_cam_obj"], t["vertices"], align=False)
     assert geom.auc(err, 0.10) > 0.8
     assert tr.table_height == pytest.approx(0.75, abs=0.02)
+
+
+def test_an_rgb_hand_estimators_hands_are_placed_on_the_depth(tmp_path):
+    """A hand estimator that, like one working from colour alone, puts the hands 4 cm too far
+    away: with the recording's depth they are moved back onto it along their rays."""
+    spec = synthetic.SynthSpec(**SMALL, hand_jitter=0.002, hand_depth_bias=0.04)
+    p = synthetic.generate(spec, tmp_path / "d")
+    with np.load(p / "hands.npz") as z:
+        biased, valid = z["keypoints"], z["valid"]
+    (p / "hands.npz").unlink()
+
+    class FromColour:
+        source = "from-colour"
+
+        def __init__(self, model=None, device="cpu"):
+            pass
+
+        def __call__(self, frames, K):
+            return biased, valid
+
+    estimators.register("hands", "from-colour", FromColour)
+    try:
+        tr = perception.perceive(load_demo(p), perception.PerceptionConfig(hands="from-colour"))
+    finally:
+        estimators._REGISTRY["hands"].pop("from-colour")
+    assert tr.provenance["hands"] == "from-colour, placed on the depth"
+    true = np.load(p / "truth.npz")["hands_cam"]
+    ok = tr.hand_valid & valid
+    before = np.abs(biased[ok][..., 2] - true[ok][..., 2]).mean()
+    after = np.abs(tr.hands_cam[ok][..., 2] - true[ok][..., 2]).mean()
+    assert before > 0.035 and after < 0.012

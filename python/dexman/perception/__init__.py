@@ -39,7 +39,12 @@ from dexman import robot as robot_mod
 from dexman.errors import DemoError
 from dexman.perception import estimators
 from dexman.perception.align import align_scene, scene_axes, table_points
-from dexman.perception.depth import align_depth_chunks, disparity_to_depth, hand_depth_scale
+from dexman.perception.depth import (
+    align_depth_chunks,
+    disparity_to_depth,
+    hand_depth_scale,
+    place_hands_on_depth,
+)
 from dexman.perception.hands import detect_body, detect_hands
 from dexman.perception.masks import box_mask, propagate_mask
 from dexman.perception.pose import initial_pose, track_poses
@@ -59,6 +64,7 @@ __all__ = [
     "estimators",
     "hand_depth_scale",
     "perceive",
+    "place_hands_on_depth",
     "propagate_mask",
     "reconstruct_object",
 ]
@@ -216,6 +222,16 @@ def perceive(
         notes.append(f"depth: {prov['depth']}, 1/z = {a:.4g} d + {b:.4g}")
     elif prov["depth"] != "depth/":
         notes.append(f"depth: {prov['depth']}")
+    if prov["hands"] != "hands.npz" and not relative:
+        # An RGB hand estimator places hands by their apparent size; the depth measures them.
+        hands, shift = place_hands_on_depth(hands, hand_valid, depth, demo.K)
+        moved = np.isfinite(shift)
+        if moved.any():
+            prov["hands"] += ", placed on the depth"
+            notes.append(
+                f"hands: placed on the depth in {moved.sum()} of {hand_valid.sum()} "
+                f"detections (median {np.median(np.abs(shift[moved])) * 100:.1f} cm)"
+            )
     rescale = cfg.rescale_by_hand if cfg.rescale_by_hand is not None else chunked
     if rescale and hand_masks is not None:
         scale = hand_depth_scale(hands, hand_valid, depth, hand_masks, demo.K)

@@ -8,7 +8,13 @@ import numpy as np
 from dexman import geom
 from dexman.errors import InvalidInputError
 
-__all__ = ["FINGER_RADIUS", "align_depth_chunks", "disparity_to_depth", "hand_depth_scale"]
+__all__ = [
+    "FINGER_RADIUS",
+    "align_depth_chunks",
+    "disparity_to_depth",
+    "hand_depth_scale",
+    "place_hands_on_depth",
+]
 
 FINGER_RADIUS = 0.009
 """Half a finger's thickness, metres: keypoints are joint centres, depth sees the skin."""
@@ -167,3 +173,56 @@ def disparity_to_depth(
     inv = a * disparity + b
     depth = np.where(inv > 1e-3, 1.0 / np.maximum(inv, 1e-3), 0.0)
     return depth, (a, b)
+
+
+def place_hands_on_depth(
+    hands: np.ndarray,
+    valid: np.ndarray,
+    depth: np.ndarray,
+    K: np.ndarray,
+    agree: float = 0.015,
+    min_keypoints: int = 5,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Moves each detected hand along its viewing ray onto the metric depth: an RGB hand
+    estimator's hand is metric in shape but its distance comes from its apparent size, often
+    centimetres off, while an RGB-D recording measures it.
+
+    Per frame and hand, each keypoint's offset ``depth(pixel) + FINGER_RADIUS − z`` is taken
+    at its pixel; the median of the offsets, refined as the median of those within ``agree``
+    metres of it (keypoints hidden by the object or by the hand itself see a nearer surface),
+    moves the hand when at least ``min_keypoints`` agree. The hand is translated along the ray
+    through its centroid, so its image does not move.
+
+    Args:
+        hands: ``(T, 2, 21, 3)`` camera frame, metres; ``valid (T, 2)``.
+        depth: ``(T, H, W)`` metres, 0 where missing; ``K (3, 3)``.
+
+    Returns:
+        The moved hands ``(T, 2, 21, 3)`` and the applied offsets ``(T, 2)`` along camera z
+        (metres; NaN where a hand was not moved).
+    """
+    out = np.array(hands, np.float64, copy=True)
+    shift = np.full(valid.shape, np.nan)
+    _, H, W = depth.shape
+    for t, h in zip(*np.nonzero(valid), strict=True):
+        kp = out[t, h]
+        uvw = kp @ np.asarray(K).T
+        if not (np.isfinite(uvw).all() and (uvw[:, 2] > 0).all()):
+            continue
+        u = np.round(uvw[:, 0] / uvw[:, 2]).astype(int)
+        v = np.round(uvw[:, 1] / uvw[:, 2]).astype(int)
+        inside = (u >= 0) & (u < W) & (v >= 0) & (v < H)
+        d = np.zeros(len(kp))
+        d[inside] = depth[t, v[inside], u[inside]]
+        seen = d > 0
+        if seen.sum() < min_keypoints:
+            continue
+        off = d[seen] + FINGER_RADIUS - kp[seen, 2]
+        near = np.abs(off - np.median(off)) <= agree
+        if near.sum() < min_keypoints:
+            continue
+        dz = float(np.median(off[near]))
+        c = kp.mean(axis=0)
+        out[t, h] = kp + dz * c / c[2]
+        shift[t, h] = dz
+    return out, shift
