@@ -293,65 +293,18 @@ mod tests {
             voxel: 0.006,
             dims: [21, 21, 21],
         };
+        let t = [row_major(&pose)];
+        let run = |labels: &[u8], depth: &[f64], trunc: f64| {
+            fuse(&grid, depth, labels, &t, &k9(&k), h, w, trunc)
+        };
         parallel::set_num_threads(Some(1));
-        let a = fuse(
-            &grid,
-            &depth,
-            &labels,
-            &[row_major(&pose)],
-            &k9(&k),
-            h,
-            w,
-            0.01,
-        )
-        .unwrap();
+        let a = run(&labels, &depth, 0.01).unwrap();
         parallel::set_num_threads(Some(2));
-        let b = fuse(
-            &grid,
-            &depth,
-            &labels,
-            &[row_major(&pose)],
-            &k9(&k),
-            h,
-            w,
-            0.01,
-        )
-        .unwrap();
+        let b = run(&labels, &depth, 0.01).unwrap();
         parallel::set_num_threads(None);
         assert_eq!(a, b);
-        let bad = vec![7u8; labels.len()];
-        assert!(fuse(
-            &grid,
-            &depth,
-            &bad,
-            &[row_major(&pose)],
-            &k9(&k),
-            h,
-            w,
-            0.01
-        )
-        .is_err());
-        assert!(fuse(
-            &grid,
-            &depth[1..],
-            &labels[1..],
-            &[row_major(&pose)],
-            &k9(&k),
-            h,
-            w,
-            0.01
-        )
-        .is_err());
-        assert!(fuse(
-            &grid,
-            &depth,
-            &labels,
-            &[row_major(&pose)],
-            &k9(&k),
-            h,
-            w,
-            0.0
-        )
-        .is_err());
+        assert!(run(&vec![7u8; labels.len()], &depth, 0.01).is_err());
+        assert!(run(&labels[1..], &depth[1..], 0.01).is_err());
+        assert!(run(&labels, &depth, 0.0).is_err());
     }
 }
