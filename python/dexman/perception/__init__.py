@@ -119,7 +119,7 @@ def _depth(demo, frames, masks, hand_masks, cfg):
     if cfg.depth in ("auto", "sidecar"):
         depth = demo.depth()
         if depth is not None:
-            return depth, "depth/" if demo.has("depth") else "depth.npz", False
+            return depth, "depth.npz" if demo.has("depth.npz") else "depth/", False
         chunks = demo.depth_chunks()
         if chunks is not None:
             regions = masks | (hand_masks if hand_masks is not None else False)
