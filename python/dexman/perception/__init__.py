@@ -38,7 +38,7 @@ from dexman import geom
 from dexman import robot as robot_mod
 from dexman.errors import DemoError
 from dexman.perception import estimators
-from dexman.perception.align import align_scene, scene_axes, table_points
+from dexman.perception.align import align_scene, facing, scene_axes, table_plane, table_points
 from dexman.perception.depth import (
     align_depth_chunks,
     disparity_to_depth,
@@ -85,10 +85,11 @@ def _hands(demo, frames, cfg):
     return kp, valid, getattr(est, "source", name)
 
 
-def _masks(demo, frames, cfg):
+def _masks(demo, frames, cfg, depth):
     """``((T, H, W) bool masks, provenance)`` by ``cfg.masks``: a full ``masks/`` is used as it
     is unless an estimator is named; otherwise its first mask (or ``box.json`` by GrabCut)
-    prompts the tracker."""
+    prompts the tracker, which is also given the recording's ``depth`` (or None) if it takes
+    one."""
     given = demo.masks()
     if cfg.masks in ("auto", "sidecar") and given is not None and len(given) > 1:
         return given, "masks/"
@@ -104,27 +105,25 @@ def _masks(demo, frames, cfg):
         )
     name = "grabcut" if cfg.masks in ("auto", "sidecar") else cfg.masks
     est = estimators.create("masks", name, cfg.mask_model, cfg.device)
-    takes_depth = "depth" in inspect.signature(est).parameters
-    depth = demo.depth() if takes_depth and cfg.depth in ("auto", "sidecar") else None
-    masks = np.asarray(
-        est(frames, first, depth=depth) if depth is not None else est(frames, first), bool
-    )
+    takes_depth = depth is not None and "depth" in inspect.signature(est).parameters
+    masks = np.asarray(est(frames, first, depth=depth) if takes_depth else est(frames, first), bool)
     if masks.shape != (demo.num_frames, demo.height, demo.width):
         raise DemoError(f"{demo.path}: the masks estimator {name} gave shape {masks.shape}")
     return masks, f"{getattr(est, 'source', name)}: propagated from {prompt}"
 
 
-def _depth(demo, frames, masks, hand_masks, cfg):
-    """``(depth or disparity (T, H, W), provenance, relative)`` by ``cfg.depth``."""
+def _depth(demo, frames, masks, hand_masks, cfg, sensor):
+    """``(depth or disparity (T, H, W), provenance, kind)`` by ``cfg.depth``; ``sensor`` is the
+    demo's single-stream depth already read (or None), ``kind`` one of ``"sensor"``,
+    ``"chunks"``, ``"metric"`` (an estimator's metres) and ``"disparity"``."""
     if cfg.depth in ("auto", "sidecar"):
-        depth = demo.depth()
-        if depth is not None:
-            return depth, "depth.npz" if demo.has("depth.npz") else "depth/", False
+        if sensor is not None:
+            return sensor, "depth.npz" if demo.has("depth.npz") else "depth/", "sensor"
         chunks = demo.depth_chunks()
         if chunks is not None:
             regions = masks | (hand_masks if hand_masks is not None else False)
             depth, _maps = align_depth_chunks(chunks, regions, demo.num_frames)
-            return depth, f"depth/ chunks: {len(chunks)} chunks aligned (App. A.1)", False
+            return depth, f"depth/ chunks: {len(chunks)} chunks aligned (App. A.1)", "chunks"
         raise DemoError(
             f"{demo.path}: no depth (depth/ or depth.npz): needed to lift tracks; or name a "
             "depth estimator (--depth depth-anything, pip install 'dexman[estimators]')"
@@ -135,7 +134,7 @@ def _depth(demo, frames, masks, hand_masks, cfg):
         raise DemoError(
             f"{demo.path}: the depth estimator {cfg.depth} gave shape {out.values.shape}"
         )
-    return np.asarray(out.values, np.float64), out.source, out.kind == "disparity"
+    return np.asarray(out.values, np.float64), out.source, out.kind
 
 
 MAX_REACH = 1.2
@@ -145,14 +144,13 @@ a lean); a body detection farther away is a false one."""
 
 def _reconstruct(demo, gray, depth, masks, hand_masks, cfg):
     """The object's mesh and poses from the depth, for a demo without a mesh."""
-    table_pts = table_points(depth[0], masks[0], hand_masks, demo.K)
-    if len(table_pts) < 50:
+    plane = table_plane(depth[0], masks[0], hand_masks, demo.K, cfg)
+    if plane is None:
         raise DemoError(
             f"{demo.path}: no object mesh (object.obj), and too little table in the first "
             "frame's depth to reconstruct one on"
         )
-    plane = geom.fit_plane_ransac(table_pts, cfg.table_threshold, seed=cfg.seed)
-    _, forward = scene_axes(depth[0], masks[0], hand_masks, demo, cfg)
+    forward = facing(plane.normal, demo)
     try:
         return reconstruct_object(
             gray, depth, masks, hand_masks, demo.K, plane.normal, plane.offset, forward, cfg
@@ -204,7 +202,8 @@ def perceive(
     say(f"hands: {hand_valid.any(axis=1).mean():.0%} of frames")
     # Masks.
     t0 = time.perf_counter()
-    masks, prov["masks"] = _masks(demo, frames, cfg)
+    sensor = demo.depth() if cfg.depth in ("auto", "sidecar") else None
+    masks, prov["masks"] = _masks(demo, frames, cfg, sensor)
     if prov["masks"] != "masks/":
         notes.append(f"masks: {prov['masks']}")
     hand_masks = demo.masks("hand_masks")
@@ -214,13 +213,13 @@ def perceive(
     timings["masks"] = time.perf_counter() - t0
     # Depth.
     t0 = time.perf_counter()
-    depth, prov["depth"], relative = _depth(demo, frames, masks, hand_masks, cfg)
-    chunked = prov["depth"].startswith("depth/ chunks")
+    depth, prov["depth"], kind = _depth(demo, frames, masks, hand_masks, cfg, sensor)
+    relative = kind == "disparity"
     if relative:
         depth, (a, b) = disparity_to_depth(depth, hands, hand_valid, demo.K, hand_masks)
         prov["depth"] += " (relative; metric by the hands, App. A.2)"
         notes.append(f"depth: {prov['depth']}, 1/z = {a:.4g} d + {b:.4g}")
-    elif prov["depth"] != "depth/":
+    elif kind != "sensor":
         notes.append(f"depth: {prov['depth']}")
     if prov["hands"] != "hands.npz" and not relative:
         # An RGB hand estimator places hands by their apparent size; the depth measures them.
@@ -232,7 +231,7 @@ def perceive(
                 f"hands: placed on the depth in {moved.sum()} of {hand_valid.sum()} "
                 f"detections (median {np.median(np.abs(shift[moved])) * 100:.1f} cm)"
             )
-    rescale = cfg.rescale_by_hand if cfg.rescale_by_hand is not None else chunked
+    rescale = cfg.rescale_by_hand if cfg.rescale_by_hand is not None else kind == "chunks"
     if rescale and hand_masks is not None:
         scale = hand_depth_scale(hands, hand_valid, depth, hand_masks, demo.K)
         if scale is not None:

@@ -87,13 +87,27 @@ def table_points(depth0, mask0, hand_masks, K):
     return geom.unproject_depth(depth0, K, ~grown)
 
 
+def table_plane(depth0, mask0, hand_masks, K, cfg):
+    """The table's plane (:class:`~dexman.geom.RansacPlane`, its normal towards the camera)
+    fitted by RANSAC on :func:`table_points`, or ``None`` with fewer than 50 of them."""
+    pts = table_points(depth0, mask0, hand_masks, K)
+    if len(pts) < 50:
+        return None
+    return geom.fit_plane_ransac(pts, cfg.table_threshold, seed=cfg.seed)
+
+
 def scene_axes(depth0, mask0, hand_masks, demo, cfg):
     """Up (the table normal, ``(3,)``) and the person's forward (``(3,)``), camera frame, from
     the first frame's depth ``(H, W)``, object mask and hand masks; ``None`` if unknown."""
-    pts = table_points(depth0, mask0, hand_masks, demo.K)
-    if len(pts) < 50:
+    plane = table_plane(depth0, mask0, hand_masks, demo.K, cfg)
+    if plane is None:
         return None, None
-    up = geom.fit_plane_ransac(pts, cfg.table_threshold, seed=cfg.seed).normal
+    return plane.normal, facing(plane.normal, demo)
+
+
+def facing(up, demo):
+    """The person's forward ``(3,)`` on the table (normal ``up``), camera frame: square to the
+    hips of ``body.npz``, else the camera's viewing direction; ``None`` if undetermined."""
     body = demo.body()
     if body is not None:
         hips = np.nanmedian(body[0], axis=0)
@@ -101,7 +115,7 @@ def scene_axes(depth0, mask0, hand_masks, demo, cfg):
     else:
         forward = np.array([0.0, 0.0, 1.0]) - up * up[2]
     norm = np.linalg.norm(forward)
-    return up, (forward / norm if norm > 1e-9 else None)
+    return forward / norm if norm > 1e-9 else None
 
 
 # ------------------------------------------------------------------------------ perceive

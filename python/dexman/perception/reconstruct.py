@@ -240,7 +240,10 @@ def reconstruct_object(
             )
             T_cam_obj = np.concatenate([np.repeat(poses[:1], first, axis=0), poses])
             conf = np.concatenate([np.zeros(first), c])
-    sigma = _scatter(depth, masks, K, T_cam_obj, valid, verts, faces)
+    # The depth's scatter about the mesh: robust σ from the median distance (0.6745 σ for
+    # normal noise), so that the points of a hand in a mask weigh little.
+    dist = geom.closest_points_on_mesh(seen[::4], verts, faces).distance
+    sigma = float(np.median(dist) / 0.6745)
     smallest = float(np.ptp(verts, axis=0).min())
     if sigma > cfg.max_noise * smallest:
         raise DemoError(
@@ -263,14 +266,6 @@ def reconstruct_object(
         f"{voxel * 1000:.1f} mm voxels, {cfg.passes} passes)"
     )
     return Reconstruction(verts, faces, T_cam_obj, conf, voxel, notes)
-
-
-def _scatter(depth, masks, K, T_cam_obj, valid, verts, faces) -> float:
-    """Robust σ (m) of the object's depth points about the mesh: the median distance over
-    0.6745, as for normal noise, so that points of a hand in the mask weigh little."""
-    pts = _seen_points(depth, masks, K, T_cam_obj, valid, per_frame=100)
-    d = geom.closest_points_on_mesh(pts, verts, faces).distance
-    return float(np.median(d) / 0.6745)
 
 
 def _seen_points(depth, masks, K, T_cam_obj, valid, per_frame: int = 400) -> np.ndarray:
