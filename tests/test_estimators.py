@@ -167,27 +167,35 @@ def test_the_adapters_run_on_models_from_a_folder(models):
     assert masks.shape == (3, 120, 160) and masks.dtype == bool and masks[0][first].all()
 
 
-def test_perception_runs_end_to_end_through_the_adapters(models, tmp_path):
-    """A demo without depth and with only its first mask, perceived through the two adapters.
-    Random weights estimate nothing useful, so this checks the wiring, the shapes and the
-    provenance, and that what they give is either used or refused by name."""
+def test_perception_runs_end_to_end_through_sam2(models, tmp_path):
+    """A demo with only its first mask: SAM2 from a folder propagates it, perception goes on to
+    the end, and the provenance (saved with the track) names the model."""
     p = synthetic.generate(synthetic.SynthSpec(**SMALL, masks=False), tmp_path / "d")
-    shutil.rmtree(p / "depth")
-    cfg = perception.PerceptionConfig(
-        depth="depth-anything", depth_model=str(models["depth"]),
-        masks="sam2", mask_model=str(models["masks"]),
-    )  # fmt: skip
-    try:
-        tr = perception.perceive(load_demo(p), cfg)
-    except DemoError as exc:  # e.g. the random disparity shrinks towards the hands
-        assert "depth" in str(exc) or "object" in str(exc)
-        return
-    assert tr.provenance["depth"].startswith(f"depth-anything:{models['depth']}")
-    assert "metric by the hands" in tr.provenance["depth"]
-    assert tr.provenance["masks"].startswith(f"sam2:{models['masks']}")
-    assert tr.provenance["hands"] == "hands.npz" and tr.provenance["mesh"] == "object.obj"
+    cfg = perception.PerceptionConfig(masks="sam2", mask_model=str(models["masks"]))
+    tr = perception.perceive(load_demo(p), cfg)
+    assert tr.masks.shape == (SMALL["frames"], *SMALL["image_size"])
+    assert tr.provenance["masks"] == f"sam2:{models['masks']}: propagated from the first of masks/"
+    assert tr.provenance["hands"] == "hands.npz" and tr.provenance["depth"] == "depth/"
     back = perception.HandObjectTrack.load(_saved(tr, tmp_path / "track"))
     assert back.provenance == tr.provenance
+
+
+def test_a_depth_model_from_a_folder_reaches_the_hand_scale(models, tmp_path):
+    """A demo without depth, through Depth Anything from a folder: its disparity, of the
+    frames' shape, goes to the hand-scale fit. Random weights estimate nothing useful, so the
+    fit either makes it metric (and perception ends) or refuses it by name; which one depends
+    on the weights, and either shows the adapter's output was used."""
+    p = synthetic.generate(synthetic.SynthSpec(**SMALL), tmp_path / "d")
+    shutil.rmtree(p / "depth")
+    cfg = perception.PerceptionConfig(depth="depth-anything", depth_model=str(models["depth"]))
+    try:
+        tr = perception.perceive(load_demo(p), cfg)
+    except DemoError as exc:
+        assert "disparity does not grow towards the hands" in str(exc)
+        return
+    assert tr.provenance["depth"] == (
+        f"depth-anything:{models['depth']} (relative; metric by the hands, App. A.2)"
+    )
 
 
 def _saved(track, folder):
