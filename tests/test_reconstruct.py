@@ -108,9 +108,47 @@ def test_a_ycb_object_is_reconstructed_within_5_mm(tmp_path):
         size=(0.06, 0.06, 0.12),
         sidecars=("masks", "hand_masks", "hands.npz", "body.npz"),
     )
-    _, ch, auc = reconstructed(synthetic.generate(spec, tmp_path / "d"))
+    p = synthetic.generate(spec, tmp_path / "d")
+    tr, ch, auc = reconstructed(p)
     assert ch.symmetric < 0.005, ch
     assert auc > 0.95
+    # The bottle's back is never seen: mirrored from its front, the volume is the bottle's
+    # (the convex hull of the front alone left it a third short).
+    import trimesh
+
+    t = np.load(p / "truth.npz")
+    true_volume = trimesh.Trimesh(t["vertices"], t["faces"]).volume
+    assert trimesh.Trimesh(tr.vertices, tr.faces).volume == pytest.approx(true_volume, rel=0.15)
+
+
+def _camera_at(c):
+    """``(1, 4, 4)`` object-to-camera pose of a camera at ``c`` (object frame)."""
+    T = np.eye(4)
+    T[:3, 3] = -np.asarray(c, float)
+    return T[None]
+
+
+def test_the_hidden_side_is_the_seen_side_mirrored_about_the_rim():
+    from dexman.perception.reconstruct import ReconstructionConfig, _mirrored
+
+    # The near half of an upright cylinder (radius 3 cm, axis at x = 0.01) seen from +x.
+    th, z = np.meshgrid(np.linspace(-np.pi / 2, np.pi / 2, 60), np.linspace(0, 0.1, 20))
+    near = np.stack([0.01 + 0.03 * np.cos(th), 0.03 * np.sin(th), z], -1).reshape(-1, 3)
+    shape, voxel, origin = (40, 40, 40), 0.003, np.array([-0.05, -0.06, -0.01])
+    carved = np.zeros(shape, bool)
+    fz = geom.Fusion(carved.astype(np.float32), carved.astype(np.float32),
+                     carved.astype(np.uint32), origin, voxel)  # fmt: skip
+    cfg = ReconstructionConfig()
+    far = _mirrored(near, carved, fz, _camera_at([1.0, 0.0, 0.4]), cfg)
+    assert len(far) > 0.9 * len(near)
+    r = np.hypot(far[:, 0] - 0.01, far[:, 1])
+    assert np.abs(r - 0.03).max() < 0.004 and (far[:, 0] <= 0.01 + 0.004).all()
+    # Where the camera saw through the mirrored side, the mirror is given up.
+    seen_through = np.ones(shape, bool)
+    assert len(_mirrored(near, seen_through, fz, _camera_at([1.0, 0.0, 0.4]), cfg)) == 0
+    # Views from both sides: nothing was hidden behind, nothing is mirrored.
+    around = np.concatenate([_camera_at([1.0, 0, 0.4]), _camera_at([-1.0, 0, 0.4])])
+    assert len(_mirrored(near, carved, fz, around, cfg)) == 0
 
 
 def test_the_generator_writes_what_a_real_camera_gives(tmp_path):

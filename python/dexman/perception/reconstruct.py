@@ -3,11 +3,14 @@ the points seen so far, fuse its masked depth into a TSDF along the tracked pose
 sides the camera never saw, and extract a watertight triangle mesh by marching cubes.
 
 Closing the unseen sides. From one camera the object's far side and underside are never seen;
-a voxel there is neither observed by the TSDF nor carved as free space. Such a voxel is taken
-as solid when it lies inside the convex hull of the seen surface together with that surface's
-projection onto the table plane (the table supports the object, so it reaches down to the
-table wherever it was seen from above), and below the table everything is empty. Concavities
-that the camera saw stay open; hidden concavities are filled.
+a voxel there is neither observed by the TSDF nor carved as free space. The far side is taken
+to be the near side mirrored about the vertical plane through the silhouette's rim (household
+objects are mostly symmetric so; the mirror is dropped where the camera saw through it, and
+given up when much of it contradicts what was seen). A voxel that was neither observed nor
+carved is solid when it lies inside the convex hull of the seen and mirrored surface together
+with that surface's projection onto the table plane (the table supports the object, so it
+reaches down to the table wherever it was seen from above), and below the table everything is
+empty. Concavities that the camera saw stay open; hidden concavities are filled.
 
 Frames: the object frame has its z axis along the table's normal (up), its x axis along the
 scene's forward direction, and its origin at the mesh's centroid; metres.
@@ -48,6 +51,13 @@ class ReconstructionConfig:
     """Refuse a reconstruction whose depth scatter about the mesh (robust σ) exceeds this
     fraction of the mesh's smallest extent; above half of it the mesh is kept and called
     coarse in a note."""
+    symmetry: bool = True
+    """Close the hidden far side by mirroring the near side about the vertical plane through
+    the silhouette's rim (see :func:`_mirrored`); off: by the convex hull of the seen surface
+    alone."""
+    symmetry_conflict: float = 0.25
+    """Give up the mirror when more than this share of the mirrored points fall where the
+    camera saw free space (the object is not symmetric that way)."""
     passes: int = 2
     """1: poses from frame-to-model tracking only; 2: then tracked again against the first
     mesh and fused once more."""
@@ -141,6 +151,9 @@ def _mesh(
     surface = centres[near]
     if len(surface) < 20:
         raise DemoError("object reconstruction: too little of the object's surface was seen")
+    carved = fz.free > fz.weight
+    if cfg.symmetry:
+        surface = np.vstack([surface, _mirrored(surface, carved, fz, T_cam_obj[valid], cfg)])
     foot = surface.copy()
     foot[:, 2] = table_z
     closed = unknown & (fz.free == 0)
@@ -156,6 +169,49 @@ def _mesh(
     verts, faces, _, _ = marching_cubes(field, level=0.0, spacing=(voxel,) * 3)
     verts = verts + (lo - voxel)
     return _largest_component(verts, faces.astype(np.int64))
+
+
+def _mirrored(surface, carved, fz, T_cam_obj, cfg) -> np.ndarray:
+    """The seen surface ``(N, 3)`` mirrored about the object's vertical plane facing the
+    camera, less the points the camera saw through; ``(0, 3)`` when the views surround the
+    object or the mirror contradicts what was seen.
+
+    The plane's normal is the mean horizontal direction from the object to the camera. Its
+    offset is where the silhouette's rim lies: for an object symmetric about that plane
+    (bottles, cans, boxes face on) the rim, where the view rays graze the surface, lies in the
+    plane, so the far side is the near side mirrored. The offset is the median depth of the
+    rim points: in each height slice of two voxels, the seen points farthest to either side."""
+    none = np.zeros((0, 3))
+    cams = -np.einsum("nji,nj->ni", T_cam_obj[:, :3, :3], T_cam_obj[:, :3, 3])
+    toward = cams[:, :2] - surface[:, :2].mean(axis=0)
+    toward /= np.linalg.norm(toward, axis=1, keepdims=True) + 1e-12
+    mean = toward.mean(axis=0)
+    if np.linalg.norm(mean) < 0.5:  # seen from around: nothing is hidden behind
+        return none
+    n = np.array([*mean / np.linalg.norm(mean), 0.0])
+    lateral = np.array([-n[1], n[0], 0.0])
+    h, u, s = surface[:, 2], surface @ lateral, surface @ n
+    rim = []
+    v = fz.voxel
+    for z in np.unique(np.floor(h / (2 * v))):
+        sl = np.floor(h / (2 * v)) == z
+        if sl.sum() < 4:
+            continue
+        us, ss = u[sl], s[sl]
+        rim += [ss[np.argmin(us)], ss[np.argmax(us)]]
+    if not rim:
+        return none
+    d = float(np.median(rim))
+    mirror = surface - (2 * (s - d))[:, None] * n
+    mirror = mirror[s > d]  # the near side's image; the far side seen already is kept as is
+    idx = np.rint((mirror - fz.origin) / v).astype(np.int64)
+    dims = np.array(carved.shape)
+    ok = ((idx >= 0) & (idx < dims)).all(axis=1)
+    seen_free = np.ones(len(mirror), bool)
+    seen_free[ok] = carved[tuple(idx[ok].T)]
+    if seen_free.mean() > cfg.symmetry_conflict:
+        return none
+    return mirror[~seen_free]
 
 
 def _largest_component(verts, faces):
