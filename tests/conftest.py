@@ -8,6 +8,8 @@ import numpy as np
 import pytest
 
 YCB_DIR = Path(__file__).resolve().parents[2] / "shared" / "assets" / "ycb"
+CLIP = Path(__file__).resolve().parents[2] / "shared" / "assets" / "hand_video" / "test_video.mp4"
+"""A real clip of a person's open hand (MediaPipe's test media)."""
 
 
 def random_rotation(rng: np.random.Generator) -> np.ndarray:

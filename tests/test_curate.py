@@ -17,6 +17,7 @@ import pytest
 
 from dexman import cli, curate, datasets, executors, features, sources
 from dexman.sources import synthetic
+from tests.conftest import CLIP
 
 pytestmark = pytest.mark.slow
 
@@ -576,3 +577,56 @@ def test_a_recording_as_a_camera_gives_it_goes_through(tmp_path):
     assert prov["hands"] == "hands.npz" and prov["depth"] == "depth/"
     assert "hand" in rows["no_hands"]["error"] and rows["no_hands"]["episodes"] == 0
     assert datasets.check(out) == []
+
+
+def _paste_real_hand(demo: Path) -> None:
+    """Pastes the skin pixels of the real clip's open hand over the rendered hand of each frame
+    (scaled to its mask's height), so that MediaPipe has a real hand to find."""
+    import cv2
+
+    cap = cv2.VideoCapture(str(CLIP))
+    clip = [cap.read()[1] for _ in range(170)]
+    for i, f in enumerate(sorted((demo / "frames").iterdir())):
+        im = cv2.imread(str(f))
+        ys, xs = np.nonzero(cv2.imread(str(demo / "hand_masks" / f"{f.stem}.png"), 0))
+        crop = clip[110 + i % 60][30:310, 160:350]  # the open hand, 640x360 frames
+        h = int(1.2 * np.ptp(ys))
+        c = cv2.resize(crop, (h * crop.shape[1] // crop.shape[0], h))
+        y0, x0 = max(int(ys.mean()) - h // 2, 0), max(int(xs.mean()) - c.shape[1] // 2, 0)
+        region = im[y0 : y0 + h, x0 : x0 + c.shape[1]]
+        c = c[: region.shape[0], : region.shape[1]]
+        ycc = cv2.cvtColor(c, cv2.COLOR_BGR2YCrCb)
+        skin = (ycc[..., 1] > 138) & (ycc[..., 1] < 175) & (ycc[..., 2] > 85) & (ycc[..., 2] < 130)
+        skin = cv2.morphologyEx(skin.astype(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
+        region[skin > 0] = c[skin > 0]
+        cv2.imwrite(str(f), im, [cv2.IMWRITE_JPEG_QUALITY, 90])
+
+
+@pytest.mark.skipif(not CLIP.exists(), reason="needs ../shared/assets/hand_video")
+def test_a_recording_of_frames_depth_intrinsics_and_a_box_goes_through(tmp_path):
+    """The four files a camera gives, nothing else: MediaPipe finds the (real, pasted) hand,
+    the hand is placed on the depth, the masks grow from the box, the mesh is reconstructed,
+    and curate trains and evaluates it."""
+    pytest.importorskip("mediapipe")
+    spec = synthetic.SynthSpec(
+        name="camera", frames=30, image_size=(240, 320), lift=0.0, move=(0.0, 0.0), turn=0.0,
+        frame_format="jpeg", depth_holes=0.03, depth_noise_range=0.003,
+        sidecars=("box.json", "hand_masks"),
+    )  # fmt: skip
+    videos = tmp_path / "videos"
+    p = synthetic.generate(spec, videos / "camera", seed=0)
+    _paste_real_hand(p)
+    shutil.rmtree(p / "hand_masks")
+    for extra in ("truth.npz", "spec.json", "task.txt"):
+        (p / extra).unlink()
+    assert sorted(q.name for q in p.iterdir()) == ["box.json", "depth", "frames", "intrinsics.json"]
+    out = tmp_path / "ds"
+    cfg = write_config(tmp_path)
+    assert run_cli("curate", "--videos", videos, "--out", out, "--config", cfg) == 0
+    (row,) = json.loads((out / "report.json").read_text())["rows"]
+    assert row["error"] is None and row["stage"] == "evaluate", row
+    prov = row["provenance"]
+    assert prov["hands"].startswith("mediapipe") and "placed on the depth" in prov["hands"]
+    assert prov["mesh"].startswith("reconstructed") and "box.json" in prov["masks"]
+    # Evaluated (the clip's open hand is not the rendered grasp, so no success is asked for).
+    assert 0.0 <= row["success_rate"] <= 1.0 and row["baseline_success_rate"] is not None

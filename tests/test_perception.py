@@ -12,9 +12,9 @@ import pytest
 from dexman import cli, geom, perception
 from dexman.errors import DexmanError, InvalidInputError
 from dexman.sources import DemoError, MocapDemo, find_demos, load_demo, synthetic
+from tests.conftest import CLIP
 
 cv2 = pytest.importorskip("cv2")
-CLIP = Path(__file__).resolve().parents[2] / "shared" / "assets" / "hand_video" / "test_video.mp4"
 SMALL = dict(frames=30, image_size=(180, 240))
 
 
