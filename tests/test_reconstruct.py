@@ -179,6 +179,23 @@ def test_the_generator_writes_what_a_real_camera_gives(tmp_path):
     assert err[far].std() > 1.2 * err[near].std()
 
 
+def test_depth_lost_at_the_objects_edges_carves_nothing(tmp_path):
+    """JPEG frames, depth holes and edge loss, masks grown from a box: holes beside a mask a
+    few pixels short of the object would carve tunnels through it (a third of its volume)."""
+    import trimesh
+
+    spec = synthetic.SynthSpec(
+        **SMALL, frame_format="jpeg", depth_holes=0.05, depth_noise_range=0.003,
+        sidecars=("hands.npz", "box.json"),
+    )  # fmt: skip
+    p = synthetic.generate(spec, tmp_path / "d")
+    tr, ch, _ = reconstructed(p)
+    assert ch.symmetric < 0.005, ch
+    t = np.load(p / "truth.npz")
+    mesh = trimesh.Trimesh(tr.vertices, tr.faces)
+    assert mesh.volume == pytest.approx(trimesh.Trimesh(t["vertices"], t["faces"]).volume, rel=0.2)
+
+
 def test_bad_real_camera_options_are_refused():
     for bad in [
         dict(frame_format="tiff"),

@@ -47,6 +47,8 @@ class ReconstructionConfig:
     """How far past the seen points the volume reaches."""
     mask_ring: int = 1
     """Pixels of each mask's border left out of the fusion (see :func:`_labels`)."""
+    hole_ring: int = 4
+    """Pixels without depth this close to a mask carve nothing (see :func:`_labels`)."""
     max_noise: float = 0.2
     """Refuse a reconstruction whose depth scatter about the mesh (robust σ) exceeds this
     fraction of the mesh's smallest extent; above half of it the mesh is kept and called
@@ -98,18 +100,25 @@ def _inlier_points(points: np.ndarray) -> np.ndarray:
     return points[r <= med + 3.0 * 1.4826 * mad + 0.005]
 
 
-def _labels(masks, hand_masks, shape, ring: int) -> np.ndarray:
+def _labels(masks, hand_masks, depth, ring: int, hole_ring: int) -> np.ndarray:
     """Per-pixel fusion labels: the object's masks less a ``ring``-pixel border, which is
     unknown (a mask that bleeds onto the table or a hand there would otherwise fuse that
-    surface into the object's), the hands occluders, the rest background."""
+    surface into the object's), the hands occluders, the rest background. Pixels without depth
+    within ``hole_ring`` pixels of a mask are unknown too: sensors lose depth at the object's
+    edges, and a mask a few pixels short of the object would otherwise carve the object's own
+    border as seen-through space."""
     import cv2
 
-    lab = np.zeros(shape, np.uint8)
+    lab = np.zeros(depth.shape, np.uint8)
     if hand_masks is not None:
         lab[hand_masks] = geom.OCCLUDER
     kernel = np.ones((2 * ring + 1, 2 * ring + 1), np.uint8)
+    near = np.ones((2 * hole_ring + 1, 2 * hole_ring + 1), np.uint8)
     for i, m in enumerate(masks):
-        core = cv2.erode(m.astype(np.uint8), kernel) > 0 if ring else m
+        m8 = m.astype(np.uint8)
+        if hole_ring:
+            lab[i][(cv2.dilate(m8, near) > 0) & (depth[i] == 0)] = geom.OCCLUDER
+        core = cv2.erode(m8, kernel) > 0 if ring else m
         lab[i][m & ~core] = geom.OCCLUDER
         lab[i][core] = geom.OBJECT
     return lab
@@ -282,7 +291,7 @@ def reconstruct_object(
     notes = []
     extent = float(np.ptp(seen0, axis=0).max())
     voxel = cfg.voxel or float(np.clip(extent / cfg.voxels_across, cfg.min_voxel, cfg.max_voxel))
-    labels = _labels(masks, hand_masks, depth.shape, cfg.mask_ring)
+    labels = _labels(masks, hand_masks, depth, cfg.mask_ring, cfg.hole_ring)
     for p in range(cfg.passes):
         valid = conf >= pc.min_fitness
         if valid.sum() < 1:
