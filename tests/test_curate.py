@@ -547,19 +547,25 @@ def test_live_lines_show_each_demos_stage_and_updates(capsys):
     assert capsys.readouterr().err == "" and not quiet.bars
 
 
+def _camera_recording(path: Path, image_size, sidecars) -> Path:
+    """A resting-hand demo as a camera records it (JPEG frames, depth with holes and range
+    noise, intrinsics) plus ``sidecars``, without the generator's truth files."""
+    spec = synthetic.SynthSpec(
+        name="camera", frames=30, image_size=image_size, lift=0.0, move=(0.0, 0.0), turn=0.0,
+        frame_format="jpeg", depth_holes=0.03, depth_noise_range=0.003, sidecars=sidecars,
+    )  # fmt: skip
+    p = synthetic.generate(spec, path, seed=0)
+    for extra in ("truth.npz", "spec.json", "task.txt"):
+        (p / extra).unlink()
+    return p
+
+
 def test_a_recording_as_a_camera_gives_it_goes_through(tmp_path):
     """Only JPEG frames, depth with holes and range noise, intrinsics and the object's box in
     the first frame (plus hands.npz: MediaPipe finds no hand in the generator's renders) go
     through curate; the same folder without hands names what is missing, per demo."""
-    spec = synthetic.SynthSpec(
-        name="camera", frames=30, image_size=(96, 128), lift=0.0, move=(0.0, 0.0), turn=0.0,
-        frame_format="jpeg", depth_holes=0.03, depth_noise_range=0.003,
-        sidecars=("hands.npz", "box.json"),
-    )  # fmt: skip
     videos = tmp_path / "videos"
-    p = synthetic.generate(spec, videos / "camera", seed=0)
-    for extra in ("truth.npz", "spec.json", "task.txt"):
-        (p / extra).unlink()
+    p = _camera_recording(videos / "camera", (96, 128), ("hands.npz", "box.json"))
     assert sorted(q.name for q in p.iterdir()) == [
         "box.json", "depth", "frames", "hands.npz", "intrinsics.json",
     ]  # fmt: skip
@@ -608,17 +614,10 @@ def test_a_recording_of_frames_depth_intrinsics_and_a_box_goes_through(tmp_path)
     the hand is placed on the depth, the masks grow from the box, the mesh is reconstructed,
     and curate trains and evaluates it."""
     pytest.importorskip("mediapipe")
-    spec = synthetic.SynthSpec(
-        name="camera", frames=30, image_size=(240, 320), lift=0.0, move=(0.0, 0.0), turn=0.0,
-        frame_format="jpeg", depth_holes=0.03, depth_noise_range=0.003,
-        sidecars=("box.json", "hand_masks"),
-    )  # fmt: skip
     videos = tmp_path / "videos"
-    p = synthetic.generate(spec, videos / "camera", seed=0)
+    p = _camera_recording(videos / "camera", (240, 320), ("box.json", "hand_masks"))
     _paste_real_hand(p)
     shutil.rmtree(p / "hand_masks")
-    for extra in ("truth.npz", "spec.json", "task.txt"):
-        (p / extra).unlink()
     assert sorted(q.name for q in p.iterdir()) == ["box.json", "depth", "frames", "intrinsics.json"]
     out = tmp_path / "ds"
     cfg = write_config(tmp_path)
