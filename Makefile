@@ -22,11 +22,13 @@ $(PY):
 # (as root); without them the tests that decode through LeRobot say so and skip.
 TORCHVISION ?= torchvision==0.29.2
 TORCHCODEC ?= torchcodec==0.17.0
+# torchcodec imports without FFmpeg and loads its libraries at the first decode; this loads them.
+export TORCHCODEC_PROBE := from torchcodec._internally_replaced_utils import load_core_libraries; load_core_libraries()
 FFMPEG_LIBS ?= libavcodec59 libavformat59 libavutil57 libswscale6 libswresample4 libavdevice59 libavfilter8
 $(STAMP): $(PY) $(SOURCES)
 	$(PY) -m pip install --quiet -e '.[dev]'
 	$(PY) -m pip install --quiet --no-deps '$(TORCHVISION)' '$(TORCHCODEC)'
-	@$(PY) -c "import torchcodec.decoders" 2>/dev/null || { \
+	@$(PY) -c "$$TORCHCODEC_PROBE" 2>/dev/null || { \
 		if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
 			(DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends $(FFMPEG_LIBS) >/dev/null 2>&1 || \
 			 { apt-get update -qq >/dev/null 2>&1 && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends $(FFMPEG_LIBS) >/dev/null 2>&1; }) || \

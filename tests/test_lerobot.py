@@ -60,7 +60,10 @@ def test_lerobot_opens_indexes_decodes_and_batches(skills):
     torch.testing.assert_close(item["action"][:3], want)
     assert item["task"] == ours.tasks[0]
     try:
-        import torchcodec.decoders  # noqa: F401
+        # torchcodec imports without FFmpeg and loads its libraries at the first decode.
+        from torchcodec._internally_replaced_utils import load_core_libraries
+
+        load_core_libraries()
     except (ImportError, OSError, RuntimeError) as exc:
         pytest.skip(f"LeRobot decodes videos with torchcodec, which needs FFmpeg's libs: {exc}")
     second = ours.episodes[1]["dataset_from_index"] + 4  # episode 1, frame 4
