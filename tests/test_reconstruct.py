@@ -36,6 +36,15 @@ def reconstructed(path):
     return tr, ch, float(geom.auc(err, 0.10))
 
 
+def volumes(tr, path):
+    """The reconstructed mesh's volume and the true object's, m³."""
+    import trimesh
+
+    t = np.load(Path(path) / "truth.npz")
+    true = trimesh.Trimesh(t["vertices"], t["faces"]).volume
+    return trimesh.Trimesh(tr.vertices, tr.faces).volume, true
+
+
 def test_fusion_carves_free_space_and_names_bad_input():
     K = np.array([[100.0, 0, 31.5], [0, 100.0, 23.5], [0, 0, 1]])
     depth = np.full((1, 48, 64), 0.5)
@@ -95,9 +104,8 @@ def test_a_demo_without_a_mesh_gets_a_closed_one_from_its_depth(spec, tmp_path):
     mesh = trimesh.Trimesh(tr.vertices, tr.faces)
     assert mesh.is_watertight and mesh.volume > 0
     # Its volume is the object's within a fifth (the unseen sides are closed, not inflated).
-    t = np.load(p / "truth.npz")
-    true_volume = trimesh.Trimesh(t["vertices"], t["faces"]).volume
-    assert mesh.volume == pytest.approx(true_volume, rel=0.2)
+    volume, true_volume = volumes(tr, p)
+    assert volume == pytest.approx(true_volume, rel=0.2)
 
 
 @pytest.mark.skipif(not YCB_DIR.is_dir(), reason="needs ../shared/assets/ycb")
@@ -114,11 +122,8 @@ def test_a_ycb_object_is_reconstructed_within_5_mm(tmp_path):
     assert auc > 0.95
     # The bottle's back is never seen: mirrored from its front, the volume is the bottle's
     # (the convex hull of the front alone left it a third short).
-    import trimesh
-
-    t = np.load(p / "truth.npz")
-    true_volume = trimesh.Trimesh(t["vertices"], t["faces"]).volume
-    assert trimesh.Trimesh(tr.vertices, tr.faces).volume == pytest.approx(true_volume, rel=0.15)
+    volume, true_volume = volumes(tr, p)
+    assert volume == pytest.approx(true_volume, rel=0.15)
 
 
 def _camera_at(c):
@@ -182,8 +187,6 @@ def test_the_generator_writes_what_a_real_camera_gives(tmp_path):
 def test_depth_lost_at_the_objects_edges_carves_nothing(tmp_path):
     """JPEG frames, depth holes and edge loss, masks grown from a box: holes beside a mask a
     few pixels short of the object would carve tunnels through it (a third of its volume)."""
-    import trimesh
-
     spec = synthetic.SynthSpec(
         **SMALL, frame_format="jpeg", depth_holes=0.05, depth_noise_range=0.003,
         sidecars=("hands.npz", "box.json"),
@@ -191,9 +194,8 @@ def test_depth_lost_at_the_objects_edges_carves_nothing(tmp_path):
     p = synthetic.generate(spec, tmp_path / "d")
     tr, ch, _ = reconstructed(p)
     assert ch.symmetric < 0.005, ch
-    t = np.load(p / "truth.npz")
-    mesh = trimesh.Trimesh(tr.vertices, tr.faces)
-    assert mesh.volume == pytest.approx(trimesh.Trimesh(t["vertices"], t["faces"]).volume, rel=0.2)
+    volume, true_volume = volumes(tr, p)
+    assert volume == pytest.approx(true_volume, rel=0.2)
 
 
 def test_bad_real_camera_options_are_refused():

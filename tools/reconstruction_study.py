@@ -62,6 +62,7 @@ def measure(with_mesh: Path, without: Path) -> dict:
         t["faces"],
     )
 
+    mesh = trimesh.Trimesh(rec.vertices, rec.faces)
     truth_pts = geom.sample_surface(t["vertices"], t["faces"], 2000, 0)
 
     def auc(tr):
@@ -79,12 +80,8 @@ def measure(with_mesh: Path, without: Path) -> dict:
         "chamfer_mm": round(ch.symmetric * 1000, 2),
         "reconstructed_to_true_mm": round(ch.a_to_b * 1000, 2),
         "true_to_reconstructed_mm": round(ch.b_to_a * 1000, 2),
-        "watertight": bool(trimesh.Trimesh(rec.vertices, rec.faces).is_watertight),
-        "volume_ratio": round(
-            trimesh.Trimesh(rec.vertices, rec.faces).volume
-            / trimesh.Trimesh(t["vertices"], t["faces"]).volume,
-            3,
-        ),
+        "watertight": bool(mesh.is_watertight),
+        "volume_ratio": round(mesh.volume / trimesh.Trimesh(t["vertices"], t["faces"]).volume, 3),
         "faces": len(rec.faces),
         "add_s_auc": round(auc(rec), 3),
         "add_s_auc_given_mesh": round(auc(given), 3),

@@ -153,14 +153,14 @@ def _mesh(
     fz = geom.fuse_tsdf(depth[valid], labels[valid], T_cam_obj[valid], K, lo, voxel, dims, trunc)
     field = fz.tsdf.astype(np.float64)
     unknown = fz.weight == 0
-    field[fz.free > fz.weight] = 1.0
+    carved = fz.free > fz.weight
+    field[carved] = 1.0
     centres = fz.centres(np.stack(np.meshgrid(*map(np.arange, dims), indexing="ij"), -1))
     # The seen surface (within half the band of the zero crossing) and its foot on the table.
-    near = (fz.weight > 0) & (np.abs(fz.tsdf) < 0.5) & (fz.free <= fz.weight)
+    near = (fz.weight > 0) & (np.abs(fz.tsdf) < 0.5) & ~carved
     surface = centres[near]
     if len(surface) < 20:
         raise DemoError("object reconstruction: too little of the object's surface was seen")
-    carved = fz.free > fz.weight
     if cfg.symmetry:
         surface = np.vstack([surface, _mirrored(surface, carved, fz, T_cam_obj[valid], cfg)])
     foot = surface.copy()
@@ -202,8 +202,9 @@ def _mirrored(surface, carved, fz, T_cam_obj, cfg) -> np.ndarray:
     h, u, s = surface[:, 2], surface @ lateral, surface @ n
     rim = []
     v = fz.voxel
-    for z in np.unique(np.floor(h / (2 * v))):
-        sl = np.floor(h / (2 * v)) == z
+    slab = np.floor(h / (2 * v))
+    for z in np.unique(slab):
+        sl = slab == z
         if sl.sum() < 4:
             continue
         us, ss = u[sl], s[sl]
