@@ -255,7 +255,15 @@ def test_bad_construction_raises_clear_errors(robot, kwargs):
 
 
 @pytest.mark.parametrize(
-    "kwargs", [{"dt": 0.0}, {"substeps": 0}, {"pgs_iterations": 1.5}, {"object_pos_noise": -1}]
+    "kwargs",
+    [
+        {"dt": 0.0},
+        {"substeps": 0},
+        {"pgs_iterations": 1.5},
+        {"object_pos_noise": -1},
+        {"contact_prediction": 0.0},
+        {"contact_prediction": float("nan")},
+    ],
 )
 def test_bad_sim_config_is_refused(kwargs):
     with pytest.raises(InvalidInputError):

@@ -53,7 +53,8 @@ PARAMS: dict[str, str] = {
     **dict.fromkeys(
         "threshold confidence max_correspondence_distance tolerance min_threshold "
         "max_threshold delta iou_threshold table_height max_angle stable_angle density "
-        "pos_tolerance rot_tolerance object_pos_noise object_yaw_noise dt".split(),
+        "pos_tolerance rot_tolerance object_pos_noise object_yaw_noise dt "
+        "contact_prediction".split(),
         "float",
     ),
     **dict.fromkeys(

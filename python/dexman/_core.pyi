@@ -227,6 +227,7 @@ class VecEnvCore:
         substeps: int,
         solver_iterations: int,
         pgs_iterations: int,
+        contact_prediction: float,
     ) -> None: ...
     def observe(self) -> tuple[F64, F64, F64, F64, F64, F64]: ...
     def reset(

@@ -316,6 +316,11 @@ class SimConfig:
     substeps: int = 4
     solver_iterations: int = 1
     pgs_iterations: int = 4
+    contact_prediction: float = 0.005
+    """Gap (m) under which a pair's contact points go to the solver. The solver keeps a gap
+    from closing faster than ``gap / step``, so only bodies approaching faster than this per
+    physics step (0.6 m/s at 5 mm and 1/120 s) can overlap, for one step, before the contact
+    pushes them apart. Every point under it costs three solver rows, touching or not."""
     gravity_compensation: bool = True
     """Cancel gravity on the robot's links, so the PD servos hold a pose without sagging."""
     object_pos_noise: float = 0.0
@@ -336,6 +341,10 @@ class SimConfig:
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise InvalidInputError(f"{name}: must be finite and >= 0, got {v}")
+        if not (math.isfinite(self.contact_prediction) and self.contact_prediction > 0):
+            raise InvalidInputError(
+                f"contact_prediction: must be finite and > 0 (m), got {self.contact_prediction}"
+            )
 
 
 class SimState(NamedTuple):
@@ -427,7 +436,7 @@ class VecEnv:
             r._core, scene.robot_base, q0, sites, contact_sites, c.gravity_compensation,
             [t.height, *t.center, *t.size, t.thickness], objs, self.num_envs,
             _nonneg_int(seed, "seed", 2**64 - 1), c.object_pos_noise, c.object_yaw_noise,
-            c.dt, c.substeps, c.solver_iterations, c.pgs_iterations,
+            c.dt, c.substeps, c.solver_iterations, c.pgs_iterations, c.contact_prediction,
         )  # fmt: skip
         self.num_objects = len(scene.objects)
 

@@ -169,7 +169,7 @@ impl VecEnvCore {
     #[new]
     #[pyo3(signature = (robot, base, q0, sites, contact_sites, gravity_compensation, table,
         objects, num_envs, seed, object_pos_noise, object_yaw_noise, dt, substeps,
-        solver_iterations, pgs_iterations))]
+        solver_iterations, pgs_iterations, contact_prediction))]
     #[allow(clippy::too_many_arguments)]
     fn new<'py>(
         py: Python<'py>,
@@ -189,6 +189,7 @@ impl VecEnvCore {
         substeps: usize,
         solver_iterations: usize,
         pgs_iterations: usize,
+        contact_prediction: f64,
     ) -> PyResult<Self> {
         let base = Rigid::from_row_major("base", &matrix4(&base, "base")?).py_err()?;
         let q0 = slice(&q0, "q0")?.to_vec();
@@ -199,6 +200,7 @@ impl VecEnvCore {
             substeps,
             solver_iterations,
             pgs_iterations,
+            contact_prediction,
             ..WorldOptions::default()
         };
         let noise = ResetNoise {

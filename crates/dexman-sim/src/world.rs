@@ -27,6 +27,13 @@ pub struct WorldOptions {
     /// Constraint-solver sweeps within each of those (`num_internal_pgs_iterations`); grasps
     /// need several for friction to hold.
     pub pgs_iterations: usize,
+    /// Gap (m) under which a pair's contact points go to the solver (rapier's
+    /// `normalized_prediction_distance`, the length unit being 1 m). The solver keeps a
+    /// point's gap from closing faster than `gap / step`, so only bodies approaching faster
+    /// than `contact_prediction` per physics step can overlap, for one step, before the
+    /// contact pushes them apart. Every point under it costs three solver rows, touching or
+    /// not; rapier's default is 2 cm.
+    pub contact_prediction: f64,
 }
 
 impl Default for WorldOptions {
@@ -39,6 +46,7 @@ impl Default for WorldOptions {
             table_friction: 0.25,
             solver_iterations: 4,
             pgs_iterations: 1,
+            contact_prediction: 0.005,
         }
     }
 }
@@ -96,6 +104,12 @@ pub(crate) fn new_world(o: &WorldOptions) -> Result<PhysicsWorld> {
     if !(o.dt > 0.0) || o.substeps == 0 || o.solver_iterations == 0 || o.pgs_iterations == 0 {
         return Err(invalid("dt/substeps/solver_iterations", "must be positive"));
     }
+    if !(o.contact_prediction.is_finite() && o.contact_prediction > 0.0) {
+        return Err(invalid(
+            "contact_prediction",
+            format!("must be positive and finite, got {}", o.contact_prediction),
+        ));
+    }
     let mut world = PhysicsWorld {
         gravity: Vector::new(0.0, 0.0, -o.gravity),
         ..PhysicsWorld::default()
@@ -103,6 +117,8 @@ pub(crate) fn new_world(o: &WorldOptions) -> Result<PhysicsWorld> {
     world.integration_parameters.dt = o.dt / o.substeps as f64;
     world.integration_parameters.num_solver_iterations = o.solver_iterations;
     world.integration_parameters.num_internal_pgs_iterations = o.pgs_iterations;
+    world.integration_parameters.length_unit = 1.0;
+    world.integration_parameters.normalized_prediction_distance = o.contact_prediction;
     // Recycled contact points let a many-sided hull resting on the table creep (8 cm in
     // 10 s for a 16-sided cylinder); Coulomb friction per contact point is the accurate
     // model grasps need.
@@ -347,6 +363,42 @@ mod tests {
                 (v + o.gravity * t).abs() <= o.gravity * h + 1e-12,
                 "{k}: v {v}"
             );
+        }
+    }
+
+    /// The deepest a cube dropped `drop` m onto the table sinks into it (m, negative when
+    /// it overlaps), stepping at 1/120 s.
+    fn deepest(contact_prediction: f64, drop: f64) -> f64 {
+        let mut p = Rigid::identity();
+        p.t = Vector3::new(0.0, 0.0, 0.75 + 0.03 + drop);
+        let o = WorldOptions {
+            dt: 1.0 / 120.0,
+            substeps: 1,
+            contact_prediction,
+            ..WorldOptions::default()
+        };
+        let mut w = ObjectWorld::new(Some(&TABLE), &[cube(0.03, p)], &o).unwrap();
+        (0..60)
+            .map(|_| {
+                w.step(1);
+                w.object_poses()[0].t[2] - 0.78
+            })
+            .fold(f64::INFINITY, f64::min)
+    }
+
+    #[test]
+    fn only_bodies_faster_than_the_prediction_per_step_overlap() {
+        // Dropped 15 mm, the cube lands at 0.54 m/s: 4.5 mm per step.
+        let slow = deepest(0.005, 0.015);
+        assert!(slow > -2e-4, "within the prediction: sank {slow}");
+        let fast = deepest(0.001, 0.015);
+        assert!(fast < -1e-3, "beyond the prediction: sank only {fast}");
+        for bad in [0.0, -0.001, f64::NAN] {
+            let o = WorldOptions {
+                contact_prediction: bad,
+                ..WorldOptions::default()
+            };
+            assert!(new_world(&o).is_err(), "{bad} accepted");
         }
     }
 }
