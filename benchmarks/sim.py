@@ -223,6 +223,8 @@ def run(quick: bool) -> dict:
         "control_steps": steps,
         "rss_mb_per_env": rss,
         "right_hand_contact_fraction": float(np.mean(contact)),
+        # MuJoCo's geoms have margin 0: only touching pairs make contacts there.
+        "contact_prediction_m": _env.config.contact_prediction,
         "box_lifted_m": float(s.object_poses[:, 0, 2, 3].max() - BOX_AT[2]),
         "profile": profile(ours_run),
     }
