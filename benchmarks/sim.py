@@ -201,7 +201,7 @@ def run(quick: bool) -> dict:
     n, steps, repeats = (8, 60, 2) if quick else (32, 150, 3)
     threads = get_num_threads()
     scene, q0, actions = scenario(robot, steps)
-    _env, ours_run, rss, contact = ours(scene, robot, q0, actions, n)
+    env, ours_run, rss, contact = ours(scene, robot, q0, actions, n)
     mj = theirs(scene, robot, q0, actions, n, threads, self_collision=False)
     mj_self = theirs(scene, robot, q0, actions, n, threads, self_collision=True)
     # Interleaved, so that load from other processes falls on all three alike.
@@ -224,7 +224,7 @@ def run(quick: bool) -> dict:
         "rss_mb_per_env": rss,
         "right_hand_contact_fraction": float(np.mean(contact)),
         # MuJoCo's geoms have margin 0: only touching pairs make contacts there.
-        "contact_prediction_m": _env.config.contact_prediction,
+        "contact_prediction_m": env.config.contact_prediction,
         "box_lifted_m": float(s.object_poses[:, 0, 2, 3].max() - BOX_AT[2]),
         "profile": profile(ours_run),
     }
