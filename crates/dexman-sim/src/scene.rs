@@ -656,22 +656,40 @@ impl SceneWorld {
 
     /// Joint values `(dof,)`.
     pub fn q(&self) -> Vec<f64> {
-        self.joints.iter().map(|s| self.joint_state(s).0).collect()
+        self.joint_states().0
     }
 
     /// Joint velocities `(dof,)`.
     pub fn qd(&self) -> Vec<f64> {
-        self.joints.iter().map(|s| self.joint_state(s).1).collect()
+        self.joint_states().1
     }
 
-    fn joint_state(&self, s: &JointSlot) -> (f64, f64) {
-        let mb = self
-            .world
-            .multibody_joints
-            .get_multibody(self.multibodies[s.mb])
-            .expect("exists");
-        let l = mb.link(s.link).expect("link");
-        (l.joint().coords()[s.coord], mb.joint_velocity(l)[0])
+    /// Joint values and velocities `(dof,)` each, in one pass: the joints of one multibody
+    /// come together, so each multibody is looked up once per run of its joints.
+    pub fn joint_states(&self) -> (Vec<f64>, Vec<f64>) {
+        let (mut q, mut qd) = (
+            Vec::with_capacity(self.joints.len()),
+            Vec::with_capacity(self.joints.len()),
+        );
+        let mut current = None;
+        for s in &self.joints {
+            let mb = match current {
+                Some((i, mb)) if i == s.mb => mb,
+                _ => {
+                    let mb = self
+                        .world
+                        .multibody_joints
+                        .get_multibody(self.multibodies[s.mb])
+                        .expect("exists");
+                    current = Some((s.mb, mb));
+                    mb
+                }
+            };
+            let l = mb.link(s.link).expect("link");
+            q.push(l.joint().coords()[s.coord]);
+            qd.push(mb.joint_velocity(l)[0]);
+        }
+        (q, qd)
     }
 
     /// World frames of the reported sites.

@@ -172,16 +172,25 @@ impl VecEnv {
     pub fn observe(&self) -> Observation {
         let per: Vec<Observation> = parallel::map_range(self.envs.len(), 4, |i| {
             let w = &self.envs[i];
+            let (q, qd) = w.joint_states();
             Observation {
-                q: w.q(),
-                qd: w.qd(),
+                q,
+                qd,
                 sites: w.site_poses(),
                 objects: w.object_poses(),
                 object_velocities: w.object_velocities().concat(),
                 contact_forces: w.contact_forces(),
             }
         });
-        let mut out = Observation::default();
+        let total = |f: fn(&Observation) -> usize| per.iter().map(f).sum::<usize>();
+        let mut out = Observation {
+            q: Vec::with_capacity(total(|o| o.q.len())),
+            qd: Vec::with_capacity(total(|o| o.qd.len())),
+            sites: Vec::with_capacity(total(|o| o.sites.len())),
+            objects: Vec::with_capacity(total(|o| o.objects.len())),
+            object_velocities: Vec::with_capacity(total(|o| o.object_velocities.len())),
+            contact_forces: Vec::with_capacity(total(|o| o.contact_forces.len())),
+        };
         for o in per {
             out.q.extend(o.q);
             out.qd.extend(o.qd);
