@@ -58,6 +58,8 @@ pub struct IkSolution {
 pub struct IkTask {
     pub sites: Vec<usize>,
     pub active: Vec<usize>,
+    /// The sites' bodies and their ancestors, ascending: the only frames a solve computes.
+    chain: Vec<usize>,
 }
 
 impl IkTask {
@@ -74,7 +76,13 @@ impl IkTask {
         if let Some(j) = active.iter().find(|&&j| j >= model.dof()) {
             return Err(invalid("joints", format!("joint index {j} out of range")));
         }
-        Ok(IkTask { sites, active })
+        let bodies: Vec<usize> = sites.iter().map(|&s| model.sites[s].body).collect();
+        let chain = model.chain(&bodies);
+        Ok(IkTask {
+            sites,
+            active,
+            chain,
+        })
     }
 }
 
@@ -97,7 +105,7 @@ fn evaluate(
     q: &[f64],
     w: f64,
 ) -> (Eval, crate::kinematics::Frames) {
-    let frames = model.frames(q);
+    let frames = model.frames_of(q, &task.chain);
     let k = task.sites.len();
     let mut err = DVector::zeros(6 * k);
     let mut pos = Vec::with_capacity(k);

@@ -212,41 +212,76 @@ impl Model {
 
     /// World frames of the bodies and joints at configuration `q (dof,)`.
     pub fn frames(&self, q: &[f64]) -> Frames {
-        let mut bodies: Vec<Rigid> = Vec::with_capacity(self.bodies.len());
-        let mut joint_axis = vec![Vector3::zeros(); self.joints.len()];
-        let mut joint_anchor = vec![Vector3::zeros(); self.joints.len()];
-        for body in &self.bodies {
-            let (pr, pt) = match body.parent {
-                Some(p) => (bodies[p].r, bodies[p].t),
-                None => (Matrix3::identity(), Vector3::zeros()),
-            };
-            let mut r = pr * body.rot.to_rotation_matrix().into_inner();
-            let mut t = pr * body.pos + pt;
-            for &ji in &body.joints {
-                let j = &self.joints[ji];
-                let axis_w = r * j.axis;
-                let anchor_w = t + r * j.anchor;
-                match j.kind {
-                    JointKind::Hinge => {
-                        r *= Rotation3::from_axis_angle(&Unit::new_unchecked(j.axis), q[ji])
-                            .into_inner();
-                        t = anchor_w - r * j.anchor;
-                    }
-                    JointKind::Slide => t += axis_w * q[ji],
-                }
-                joint_axis[ji] = axis_w;
-                joint_anchor[ji] = anchor_w;
-            }
-            bodies.push(rigid(r, t));
+        let mut f = Frames {
+            bodies: Vec::with_capacity(self.bodies.len()),
+            joint_axis: vec![Vector3::zeros(); self.joints.len()],
+            joint_anchor: vec![Vector3::zeros(); self.joints.len()],
+        };
+        for b in 0..self.bodies.len() {
+            let pose = self.body_frame(&mut f, b, q);
+            f.bodies.push(pose);
         }
-        Frames {
-            bodies,
-            joint_axis,
-            joint_anchor,
-        }
+        f
     }
 
-    /// World frame of site `s` given the body frames.
+    /// The frames of `chain` only: `chain` lists body indices in ascending order, each body's
+    /// parent before it (e.g. [`Model::chain`]). The other bodies' poses are the identity and
+    /// their joints' axes and anchors zero; the listed ones are exactly those of
+    /// [`Model::frames`].
+    pub fn frames_of(&self, q: &[f64], chain: &[usize]) -> Frames {
+        let mut f = Frames {
+            bodies: vec![rigid(Matrix3::identity(), Vector3::zeros()); self.bodies.len()],
+            joint_axis: vec![Vector3::zeros(); self.joints.len()],
+            joint_anchor: vec![Vector3::zeros(); self.joints.len()],
+        };
+        for &b in chain {
+            f.bodies[b] = self.body_frame(&mut f, b, q);
+        }
+        f
+    }
+
+    /// The bodies `bodies` and all their ancestors, ascending: what [`Model::frames_of`] needs
+    /// to place them.
+    pub fn chain(&self, bodies: &[usize]) -> Vec<usize> {
+        let mut keep = vec![false; self.bodies.len()];
+        for &b in bodies {
+            let mut at = Some(b);
+            while let Some(i) = at.filter(|&i| !keep[i]) {
+                keep[i] = true;
+                at = self.bodies[i].parent;
+            }
+        }
+        (0..self.bodies.len()).filter(|&i| keep[i]).collect()
+    }
+
+    /// Body `b`'s world frame from its parent's (already in `f.bodies`), recording the world
+    /// axis and anchor of each of its joints in `f`.
+    fn body_frame(&self, f: &mut Frames, b: usize, q: &[f64]) -> Rigid {
+        let body = &self.bodies[b];
+        let (pr, pt) = match body.parent {
+            Some(p) => (f.bodies[p].r, f.bodies[p].t),
+            None => (Matrix3::identity(), Vector3::zeros()),
+        };
+        let mut r = pr * body.rot.to_rotation_matrix().into_inner();
+        let mut t = pr * body.pos + pt;
+        for &ji in &body.joints {
+            let j = &self.joints[ji];
+            let axis_w = r * j.axis;
+            let anchor_w = t + r * j.anchor;
+            match j.kind {
+                JointKind::Hinge => {
+                    r *= Rotation3::from_axis_angle(&Unit::new_unchecked(j.axis), q[ji])
+                        .into_inner();
+                    t = anchor_w - r * j.anchor;
+                }
+                JointKind::Slide => t += axis_w * q[ji],
+            }
+            f.joint_axis[ji] = axis_w;
+            f.joint_anchor[ji] = anchor_w;
+        }
+        rigid(r, t)
+    }
+
     pub fn site_frame(&self, frames: &Frames, s: usize) -> Rigid {
         let site = &self.sites[s];
         let b = &frames.bodies[site.body];
@@ -389,6 +424,39 @@ mod tests {
         assert!((tip.t - Vector3::new(-1.0, 1.0, 1.5)).norm() < 1e-12);
         // The slide moves body c along b's x axis.
         assert!((f.bodies[3].t - Vector3::new(-1.25, 1.0, 1.5)).norm() < 1e-12);
+    }
+
+    #[test]
+    fn frames_of_a_chain_are_those_of_the_whole_tree() {
+        let path = concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../../python/dexman/robots/g1_shadow.xml"
+        );
+        let m = crate::mjcf::load(std::path::Path::new(path)).unwrap();
+        let wrist = m.site_index("right_wrist").unwrap();
+        let body = m.sites[wrist].body;
+        let chain = m.chain(&[body]);
+        // Ascending, closed under parents, and far shorter than the tree.
+        assert!(chain.windows(2).all(|w| w[0] < w[1]));
+        assert!(chain
+            .iter()
+            .all(|&b| m.bodies[b].parent.is_none_or(|p| chain.contains(&p))));
+        assert!(chain.contains(&body) && chain.len() < m.bodies.len() / 2);
+        let q: Vec<f64> = (0..m.dof()).map(|i| 0.37 * (i as f64).sin()).collect();
+        let (all, part) = (m.frames(&q), m.frames_of(&q, &chain));
+        for &b in &chain {
+            assert_eq!(all.bodies[b].r, part.bodies[b].r);
+            assert_eq!(all.bodies[b].t, part.bodies[b].t);
+        }
+        for &j in m.site_joints(wrist) {
+            assert_eq!(all.joint_axis[j], part.joint_axis[j]);
+            assert_eq!(all.joint_anchor[j], part.joint_anchor[j]);
+        }
+        let p = m.site_frame(&all, wrist).t;
+        assert_eq!(
+            m.point_jacobian(&all, body, &p),
+            m.point_jacobian(&part, body, &p)
+        );
     }
 
     #[test]
