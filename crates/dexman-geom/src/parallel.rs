@@ -1,13 +1,21 @@
 //! The crate's thread pool: sized by `DEXMAN_NUM_THREADS`, rebuilt after `fork`, and bypassed
 //! for small batches.
 //!
+//! The calling thread takes part: a parallel call hands its work out in runs, from a shared
+//! counter, to the caller and to `threads - 1` pool workers, each worker started by a job the
+//! caller injects. (Through rayon's parallel iterators the caller would only wait, while a
+//! woken worker split the work and woke the next: on a two-core virtual machine whose workers
+//! sleep between calls, that second wake-up is often milliseconds late.) Each run is processed
+//! by one thread from start to end, so results do not depend on the number of threads.
+//!
 //! Rayon's global pool cannot be resized and its worker threads do not exist in a child
 //! process after `fork` (Python's multiprocessing does exactly that), so a child that used it
 //! would hang. We keep our own pool tagged with the process id that built it and build a new
 //! one when the id changes.
 
-use rayon::prelude::*;
 use rayon::{ThreadPool, ThreadPoolBuilder};
+use std::cell::Cell;
+use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex};
 
 struct PoolState {
@@ -17,6 +25,12 @@ struct PoolState {
 }
 
 static POOL: Mutex<Option<PoolState>> = Mutex::new(None);
+
+thread_local! {
+    /// Set while this thread works on a parallel call's runs: a call nested in one of them
+    /// runs sequentially (its caller's siblings already keep the threads busy).
+    static INSIDE: Cell<bool> = const { Cell::new(false) };
+}
 static REQUESTED: Mutex<Option<usize>> = Mutex::new(None);
 
 /// Number of worker threads the kernels use: `set_num_threads` if called, else the
@@ -41,9 +55,9 @@ pub fn set_num_threads(n: Option<usize>) {
     *REQUESTED.lock().unwrap_or_else(|e| e.into_inner()) = n.map(|n| n.max(1));
 }
 
-fn pool() -> Arc<ThreadPool> {
+/// The pool of `threads - 1` workers (`threads >= 2`); the caller is the last thread.
+fn pool(threads: usize) -> Arc<ThreadPool> {
     let pid = std::process::id();
-    let threads = num_threads();
     let mut guard = POOL.lock().unwrap_or_else(|e| e.into_inner());
     if let Some(state) = guard.as_ref() {
         if state.pid == pid && state.threads == threads {
@@ -59,7 +73,7 @@ fn pool() -> Arc<ThreadPool> {
     }
     let pool = Arc::new(
         ThreadPoolBuilder::new()
-            .num_threads(threads)
+            .num_threads(threads - 1)
             .thread_name(|i| format!("dexman-{i}"))
             .build()
             .expect("building a rayon thread pool"),
@@ -72,12 +86,48 @@ fn pool() -> Arc<ThreadPool> {
     pool
 }
 
-/// Runs `f` inside the crate's pool, so that rayon calls in it use that pool.
-pub fn install<R: Send>(f: impl FnOnce() -> R + Send) -> R {
-    if num_threads() <= 1 {
-        return f();
+/// Resets [`INSIDE`] when a run ends, panicking or not.
+struct InsideGuard(bool);
+
+impl Drop for InsideGuard {
+    fn drop(&mut self) {
+        INSIDE.with(|c| c.set(self.0));
     }
-    pool().install(f)
+}
+
+/// Calls `task(k)` once for every `k < runs`, on the calling thread and the pool's workers,
+/// each taking the next `k` from a shared counter until none is left. Sequential for fewer
+/// than two runs, one thread, or a call nested in another's runs.
+fn for_each_run(runs: usize, task: &(dyn Fn(usize) + Sync)) {
+    let threads = num_threads();
+    if runs < 2 || threads <= 1 || INSIDE.with(|c| c.get()) {
+        (0..runs).for_each(task);
+        return;
+    }
+    let next = AtomicUsize::new(0);
+    let work = || {
+        let _guard = InsideGuard(INSIDE.with(|c| c.replace(true)));
+        loop {
+            let k = next.fetch_add(1, Ordering::Relaxed);
+            if k >= runs {
+                break;
+            }
+            task(k);
+        }
+    };
+    let helpers = (threads - 1).min(runs - 1);
+    pool(threads).in_place_scope(|s| {
+        for _ in 0..helpers {
+            s.spawn(|_| work());
+        }
+        work();
+    });
+}
+
+/// Length of the runs [`map_range`] hands out for `n` items: at least `min_len`, and short
+/// enough for 64 runs per thread, so that uneven items still balance.
+fn run_len(n: usize, min_len: usize) -> usize {
+    min_len.max(n / (64 * num_threads()).max(1))
 }
 
 /// `(0..n).map(f).collect()`, in parallel when there is enough work: items are handed out in
@@ -91,17 +141,21 @@ pub fn map_range<T: Send>(
     if n < 2 * min_len || num_threads() <= 1 {
         return (0..n).map(f).collect();
     }
-    install(|| {
-        (0..n)
-            .into_par_iter()
-            .with_min_len(min_len)
-            .map(f)
-            .collect()
-    })
+    let len = run_len(n, min_len);
+    let mut out: Vec<Option<T>> = (0..n).map(|_| None).collect();
+    for_each_chunk_mut(&mut out, len, |c, chunk| {
+        for (k, slot) in chunk.iter_mut().enumerate() {
+            *slot = Some(f(c * len + k));
+        }
+    });
+    out.into_iter()
+        .map(|x| x.expect("every run fills its items"))
+        .collect()
 }
 
-/// Calls `f(index, chunk)` for each `chunk_len`-long chunk of `data`, in parallel when there
-/// are at least two chunks and more than one thread.
+/// Calls `f(index, chunk)` for each `chunk_len`-long chunk of `data` (the last may be shorter),
+/// in parallel when there are at least two chunks and more than one thread; each chunk is
+/// handed out whole to one thread.
 pub fn for_each_chunk_mut<T: Send>(
     data: &mut [T],
     chunk_len: usize,
@@ -114,9 +168,46 @@ pub fn for_each_chunk_mut<T: Send>(
             .for_each(|(i, c)| f(i, c));
         return;
     }
-    install(|| {
-        data.par_chunks_mut(chunk_len)
-            .enumerate()
-            .for_each(|(i, c)| f(i, c))
+    // Each chunk is taken once, by whichever thread draws its index: the locks never wait.
+    let chunks: Vec<Mutex<Option<&mut [T]>>> = data
+        .chunks_mut(chunk_len)
+        .map(|c| Mutex::new(Some(c)))
+        .collect();
+    for_each_run(chunks.len(), &|k| {
+        let chunk = chunks[k]
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .take()
+            .expect("each chunk is drawn once");
+        f(k, chunk);
     });
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_item_once_in_order_nested_and_after_a_panic() {
+        set_num_threads(Some(3));
+        let squares = map_range(1000, 1, |i| i * i);
+        assert_eq!(squares, (0..1000).map(|i| i * i).collect::<Vec<_>>());
+        let nested = map_range(10, 1, |i| {
+            map_range(50, 1, move |j| i * j).iter().sum::<usize>()
+        });
+        assert_eq!(nested, (0..10).map(|i| i * 1225).collect::<Vec<_>>());
+        let mut v = vec![0usize; 103];
+        for_each_chunk_mut(&mut v, 10, |c, chunk| {
+            for (k, x) in chunk.iter_mut().enumerate() {
+                *x += c * 10 + k;
+            }
+        });
+        assert_eq!(v, (0..103).collect::<Vec<_>>());
+        let r = std::panic::catch_unwind(|| map_range(100, 1, |i| assert!(i != 57)));
+        assert!(r.is_err());
+        // A panic leaves neither the pool nor the calling thread marked as busy.
+        assert_eq!(map_range(100, 1, |i| i).len(), 100);
+        assert!(!INSIDE.with(|c| c.get()));
+        set_num_threads(None);
+    }
 }
