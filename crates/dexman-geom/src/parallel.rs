@@ -3,10 +3,11 @@
 //!
 //! The calling thread takes part: a parallel call hands its work out in runs, from a shared
 //! counter, to the caller and to `threads - 1` pool workers, each worker started by a job the
-//! caller injects. (Through rayon's parallel iterators the caller would only wait, while a
-//! woken worker split the work and woke the next: on a two-core virtual machine whose workers
-//! sleep between calls, that second wake-up is often milliseconds late.) Each run is processed
-//! by one thread from start to end, so results do not depend on the number of threads.
+//! caller injects, and it ends when every run is done, without waiting for a worker that has
+//! not woken up yet. (Through rayon's parallel iterators the caller would only wait, while a
+//! woken worker split the work and woke the next; on a two-core virtual machine whose workers
+//! sleep between calls, a wake-up is often milliseconds late.) Each run is processed by one
+//! thread from start to end, so results do not depend on the number of threads.
 //!
 //! Rayon's global pool cannot be resized and its worker threads do not exist in a child
 //! process after `fork` (Python's multiprocessing does exactly that), so a child that used it
@@ -95,33 +96,83 @@ impl Drop for InsideGuard {
     }
 }
 
+/// One parallel call's runs, shared with the pool's workers.
+struct Runs {
+    next: AtomicUsize,
+    runs: usize,
+    /// Runs processed to their end (or their panic).
+    finished: AtomicUsize,
+    /// The call's task. Only dereferenced by a thread that drew a `k < runs` from `next`,
+    /// and the caller does not return before every such run has finished, so it is alive
+    /// whenever it is used; a worker that starts after the last run was drawn never reads it.
+    task: *const (dyn Fn(usize) + Sync),
+    panic: Mutex<Option<Box<dyn std::any::Any + Send>>>,
+}
+
+// SAFETY: `task` is `Sync` and only called while the caller keeps it alive (see the field).
+unsafe impl Send for Runs {}
+unsafe impl Sync for Runs {}
+
+impl Runs {
+    /// Draws and processes runs until none is left; a panicking run is recorded, not unwound.
+    fn work(&self) {
+        let _guard = InsideGuard(INSIDE.with(|c| c.replace(true)));
+        loop {
+            let k = self.next.fetch_add(1, Ordering::AcqRel);
+            if k >= self.runs {
+                break;
+            }
+            // SAFETY: `k < runs` was drawn, so the caller waits for this run (see `task`).
+            let task = unsafe { &*self.task };
+            let done = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| task(k)));
+            if let Err(payload) = done {
+                let mut first = self.panic.lock().unwrap_or_else(|e| e.into_inner());
+                first.get_or_insert(payload);
+            }
+            self.finished.fetch_add(1, Ordering::AcqRel);
+        }
+    }
+}
+
 /// Calls `task(k)` once for every `k < runs`, on the calling thread and the pool's workers,
-/// each taking the next `k` from a shared counter until none is left. Sequential for fewer
-/// than two runs, one thread, or a call nested in another's runs.
+/// each taking the next `k` from a shared counter until none is left. The caller waits only
+/// for runs a worker has taken, never for a worker to wake up: when the caller alone gets
+/// through the runs first, the call ends there. Sequential for fewer than two runs, one
+/// thread, or a call nested in another's runs. A panic in a run is raised again here once
+/// every run has finished.
 fn for_each_run(runs: usize, task: &(dyn Fn(usize) + Sync)) {
     let threads = num_threads();
     if runs < 2 || threads <= 1 || INSIDE.with(|c| c.get()) {
         (0..runs).for_each(task);
         return;
     }
-    let next = AtomicUsize::new(0);
-    let work = || {
-        let _guard = InsideGuard(INSIDE.with(|c| c.replace(true)));
-        loop {
-            let k = next.fetch_add(1, Ordering::Relaxed);
-            if k >= runs {
-                break;
-            }
-            task(k);
-        }
-    };
-    let helpers = (threads - 1).min(runs - 1);
-    pool(threads).in_place_scope(|s| {
-        for _ in 0..helpers {
-            s.spawn(|_| work());
-        }
-        work();
+    // SAFETY: only the lifetime is erased; see `Runs::task` for why it is never outlived.
+    let task: *const (dyn Fn(usize) + Sync + 'static) = unsafe { std::mem::transmute(task) };
+    let shared = Arc::new(Runs {
+        next: AtomicUsize::new(0),
+        runs,
+        finished: AtomicUsize::new(0),
+        task,
+        panic: Mutex::new(None),
     });
+    let pool = pool(threads);
+    for _ in 0..(threads - 1).min(runs - 1) {
+        let shared = shared.clone();
+        pool.spawn(move || shared.work());
+    }
+    shared.work();
+    while shared.finished.load(Ordering::Acquire) < runs {
+        std::hint::spin_loop();
+        std::thread::yield_now();
+    }
+    let panic = shared
+        .panic
+        .lock()
+        .unwrap_or_else(|e| e.into_inner())
+        .take();
+    if let Some(payload) = panic {
+        std::panic::resume_unwind(payload);
+    }
 }
 
 /// Length of the runs [`map_range`] hands out for `n` items: at least `min_len`, and short
