@@ -261,4 +261,23 @@ mod tests {
         assert!(!INSIDE.with(|c| c.get()));
         set_num_threads(None);
     }
+
+    #[test]
+    fn callers_on_several_threads_share_the_pool() {
+        let sums: Vec<usize> = std::thread::scope(|s| {
+            let calls: Vec<_> = (0..4)
+                .map(|t| {
+                    s.spawn(move || {
+                        (0..200)
+                            .map(|_| map_range(300, 1, |i| i + t).iter().sum::<usize>())
+                            .sum()
+                    })
+                })
+                .collect();
+            calls.into_iter().map(|c| c.join().unwrap()).collect()
+        });
+        for (t, sum) in sums.into_iter().enumerate() {
+            assert_eq!(sum, 200 * (300 * 299 / 2 + 300 * t));
+        }
+    }
 }
