@@ -26,13 +26,13 @@ struct PoolState {
 }
 
 static POOL: Mutex<Option<PoolState>> = Mutex::new(None);
+static REQUESTED: Mutex<Option<usize>> = Mutex::new(None);
 
 thread_local! {
     /// Set while this thread works on a parallel call's runs: a call nested in one of them
     /// runs sequentially (its caller's siblings already keep the threads busy).
     static INSIDE: Cell<bool> = const { Cell::new(false) };
 }
-static REQUESTED: Mutex<Option<usize>> = Mutex::new(None);
 
 /// Number of worker threads the kernels use: `set_num_threads` if called, else the
 /// `DEXMAN_NUM_THREADS` environment variable, else the number of available cores.

@@ -56,8 +56,8 @@ pub struct IkSolution {
 /// Which sites to place and which joints may move.
 #[derive(Debug, Clone)]
 pub struct IkTask {
-    pub sites: Vec<usize>,
-    pub active: Vec<usize>,
+    sites: Vec<usize>,
+    active: Vec<usize>,
     /// The sites' bodies and their ancestors, ascending: the only frames a solve computes.
     chain: Vec<usize>,
 }

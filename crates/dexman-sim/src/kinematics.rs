@@ -282,6 +282,7 @@ impl Model {
         rigid(r, t)
     }
 
+    /// World frame of site `s` given the body frames.
     pub fn site_frame(&self, frames: &Frames, s: usize) -> Rigid {
         let site = &self.sites[s];
         let b = &frames.bodies[site.body];
