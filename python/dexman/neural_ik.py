@@ -30,6 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
+from dexman._threads import torch_threads
 from dexman.errors import InvalidInputError
 from dexman.robot import KEYPOINTS, Robot
 
@@ -159,9 +160,7 @@ class NeuralIK:
         config = config or NeuralIKConfig()
         robot._hand(side)  # validates the side
         t0 = time.perf_counter()
-        prev_threads = torch.get_num_threads()
-        torch.set_num_threads(config.threads)
-        try:
+        with torch_threads(config.threads):
             torch.manual_seed(config.seed)
             rng = np.random.default_rng(config.seed)
             x, y, _ = cls._samples(robot, side, config.samples, rng)
@@ -196,8 +195,6 @@ class NeuralIK:
                     log(f"neural IK {side} epoch {epoch + 1}/{config.epochs} "
                         f"loss {total / len(train_x):.4f}")  # fmt: skip
             net.eval()
-        finally:
-            torch.set_num_threads(prev_threads)
         model = cls(robot, side, net, stats, config, {})
         err = model.tip_error(x[:n_val].reshape(-1, 5, 3))
         model.report = {

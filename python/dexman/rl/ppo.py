@@ -7,12 +7,12 @@ It talks to an environment through the contract of :mod:`dexman.rl.task` (``num_
 
 from __future__ import annotations
 
-import contextlib
 from dataclasses import dataclass
 
 import torch
 from torch import nn
 
+from dexman._threads import torch_threads
 from dexman.errors import InvalidInputError
 
 
@@ -108,21 +108,6 @@ class ActorCritic(nn.Module):
         return mu if deterministic else d.sample()
 
 
-@contextlib.contextmanager
-def torch_threads(n: int):
-    """Runs the block with ``n`` torch intra-op threads, restoring the count after.
-
-    The rollout runs torch on one: its inference on ``num_envs`` rows gains little from a
-    second thread, and after each parallel region torch's OpenMP worker spins on the other
-    core, the core the simulator's worker needs for the step that follows."""
-    prev = torch.get_num_threads()
-    torch.set_num_threads(n)
-    try:
-        yield
-    finally:
-        torch.set_num_threads(prev)
-
-
 class PPO:
     """Collects ``horizon`` steps from the environment and updates the policy on them."""
 
@@ -139,8 +124,12 @@ class PPO:
         return self.cfg.lr * min(1.0, (self.updates + 1) / w) if w > 0 else self.cfg.lr
 
     def rollout(self):
-        """``horizon`` steps of every environment, torch on one thread (:func:`torch_threads`);
-        returns the flattened batch, the rewards ``(horizon, N)`` and the steps' infos."""
+        """``horizon`` steps of every environment; returns the flattened batch, the rewards
+        ``(horizon, N)`` and the steps' infos.
+
+        Torch runs on one thread meanwhile: the inference on ``num_envs`` rows gains little
+        from a second, and after each parallel region torch's OpenMP worker spins on the
+        other core, the core the simulator's worker needs for the step that follows."""
         with torch_threads(1):
             return self._rollout()
 
