@@ -41,6 +41,9 @@ pub struct Observation {
 pub struct VecEnv {
     template: SceneWorld,
     envs: Vec<SceneWorld>,
+    /// Each world's observation taken at the end of its last step, while its state was still
+    /// in the stepping thread's cache; `None` once the world is reset.
+    stepped: Vec<Option<Observation>>,
     seed: u64,
     resets: Vec<u64>,
     noise: ResetNoise,
@@ -66,6 +69,7 @@ impl VecEnv {
         }
         let mut v = VecEnv {
             envs: (0..n).map(|_| template.duplicate()).collect(),
+            stepped: (0..n).map(|_| None).collect(),
             template,
             seed,
             resets: vec![0; n],
@@ -141,6 +145,7 @@ impl VecEnv {
                 w.set_object_pose(k, &p)?;
             }
             self.envs[i] = w;
+            self.stepped[i] = None;
         }
         Ok(())
     }
@@ -159,30 +164,39 @@ impl VecEnv {
             ));
         }
         dexman_geom::types::check_finite("joint_targets", targets)?;
-        parallel::for_each_chunk_mut(&mut self.envs, 1, |i, w| {
-            let w = &mut w[0];
+        let mut pairs: Vec<_> = self.envs.iter_mut().zip(&mut self.stepped).collect();
+        parallel::for_each_chunk_mut(&mut pairs, 1, |i, pair| {
+            let (w, obs) = &mut pair[0];
             w.set_targets(&targets[i * dof..(i + 1) * dof])
                 .expect("checked above");
             w.step();
+            **obs = Some(observation(w));
         });
         Ok(())
     }
 
     /// The state of every world.
     pub fn observe(&self) -> Observation {
-        let per: Vec<Observation> = parallel::map_range(self.envs.len(), 4, |i| {
-            let w = &self.envs[i];
-            let (q, qd) = w.joint_states();
-            Observation {
-                q,
-                qd,
-                sites: w.site_poses(),
-                objects: w.object_poses(),
-                object_velocities: w.object_velocities().concat(),
-                contact_forces: w.contact_forces(),
-            }
-        });
-        let total = |f: fn(&Observation) -> usize| per.iter().map(f).sum::<usize>();
+        let n = self.envs.len();
+        // Worlds reset since their last step are observed now, in parallel.
+        let fresh: Vec<Option<Observation>> = if self.stepped.iter().any(Option::is_none) {
+            parallel::map_range(n, 4, |i| {
+                self.stepped[i]
+                    .is_none()
+                    .then(|| observation(&self.envs[i]))
+            })
+        } else {
+            Vec::new()
+        };
+        let per: Vec<&Observation> = (0..n)
+            .map(|i| {
+                self.stepped[i]
+                    .as_ref()
+                    .or_else(|| fresh[i].as_ref())
+                    .expect("every world is observed")
+            })
+            .collect();
+        let total = |f: fn(&Observation) -> usize| per.iter().map(|o| f(o)).sum::<usize>();
         let mut out = Observation {
             q: Vec::with_capacity(total(|o| o.q.len())),
             qd: Vec::with_capacity(total(|o| o.qd.len())),
@@ -192,13 +206,117 @@ impl VecEnv {
             contact_forces: Vec::with_capacity(total(|o| o.contact_forces.len())),
         };
         for o in per {
-            out.q.extend(o.q);
-            out.qd.extend(o.qd);
-            out.sites.extend(o.sites);
-            out.objects.extend(o.objects);
-            out.object_velocities.extend(o.object_velocities);
-            out.contact_forces.extend(o.contact_forces);
+            out.q.extend_from_slice(&o.q);
+            out.qd.extend_from_slice(&o.qd);
+            out.sites.extend_from_slice(&o.sites);
+            out.objects.extend_from_slice(&o.objects);
+            out.object_velocities
+                .extend_from_slice(&o.object_velocities);
+            out.contact_forces.extend_from_slice(&o.contact_forces);
         }
         out
+    }
+}
+
+/// One world's observation.
+fn observation(w: &SceneWorld) -> Observation {
+    let (q, qd) = w.joint_states();
+    Observation {
+        q,
+        qd,
+        sites: w.site_poses(),
+        objects: w.object_poses(),
+        object_velocities: w.object_velocities().concat(),
+        contact_forces: w.contact_forces(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::mjcf;
+    use crate::scene::RobotSpec;
+    use crate::world::{ObjectSpec, Shape, TableSpec, WorldOptions};
+
+    fn eq(a: &Observation, b: &Observation) -> bool {
+        a.q == b.q
+            && a.qd == b.qd
+            && a.sites == b.sites
+            && a.objects == b.objects
+            && a.object_velocities == b.object_velocities
+            && a.contact_forces == b.contact_forces
+    }
+
+    #[test]
+    fn observe_reports_each_world_as_it_is_after_steps_and_resets() {
+        let path = concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../../python/dexman/robots/g1_shadow.xml"
+        );
+        let m = mjcf::load(std::path::Path::new(path)).unwrap();
+        let h = 0.03;
+        let corners = (0..8).map(|k| {
+            let s = |b: usize| if k >> b & 1 == 1 { h } else { -h };
+            [s(0), s(1), s(2)]
+        });
+        let mut pose = Rigid::identity();
+        pose.t = Vector3::new(0.32, -0.15, 0.75 + h);
+        let world = SceneWorld::new(
+            Some(&RobotSpec {
+                model: &m,
+                base: Rigid::identity(),
+                q0: vec![0.0; m.dof()],
+                sites: (0..m.sites.len()).collect(),
+                gravity_compensation: true,
+                contact_sites: vec![0],
+            }),
+            Some(&TableSpec {
+                height: 0.75,
+                center: [0.4, 0.0],
+                size: [0.8, 1.2],
+                thickness: 0.05,
+            }),
+            &[ObjectSpec {
+                vertices: corners.collect(),
+                faces: Vec::new(),
+                pose,
+                density: 500.0,
+                shape: Shape::ConvexHull,
+            }],
+            &WorldOptions::default(),
+        )
+        .unwrap();
+        let noise = ResetNoise {
+            object_pos: 0.01,
+            object_yaw: 0.2,
+        };
+        let mut env = VecEnv::new(world, 3, 5, noise).unwrap();
+        let as_now = |env: &VecEnv| {
+            let mut all = Observation::default();
+            for w in &env.envs {
+                let o = observation(w);
+                all.q.extend(o.q);
+                all.qd.extend(o.qd);
+                all.sites.extend(o.sites);
+                all.objects.extend(o.objects);
+                all.object_velocities.extend(o.object_velocities);
+                all.contact_forces.extend(o.contact_forces);
+            }
+            all
+        };
+        assert!(eq(&env.observe(), &as_now(&env)));
+        let targets: Vec<f64> = (0..3 * m.dof()).map(|k| 0.1 * (k % 7) as f64).collect();
+        for _ in 0..3 {
+            env.step(&targets).unwrap();
+        }
+        let stepped = env.observe();
+        assert!(eq(&stepped, &as_now(&env)));
+        // World 1 back at the start, the others as stepped.
+        env.reset(&[1], None, None).unwrap();
+        let after = env.observe();
+        assert!(eq(&after, &as_now(&env)));
+        assert_ne!(after.q, stepped.q);
+        env.step(&targets).unwrap();
+        assert!(eq(&env.observe(), &as_now(&env)));
     }
 }
