@@ -24,7 +24,7 @@ pub struct ResetNoise {
 }
 
 /// Everything one step reports, flattened env-major.
-#[derive(Debug, Clone, Default)]
+#[derive(Debug, Clone, Default, PartialEq)]
 pub struct Observation {
     /// `(N, dof)` joint values and velocities.
     pub q: Vec<f64>,
@@ -196,26 +196,31 @@ impl VecEnv {
                     .expect("every world is observed")
             })
             .collect();
-        let total = |f: fn(&Observation) -> usize| per.iter().map(|o| f(o)).sum::<usize>();
-        let mut out = Observation {
-            q: Vec::with_capacity(total(|o| o.q.len())),
-            qd: Vec::with_capacity(total(|o| o.qd.len())),
-            sites: Vec::with_capacity(total(|o| o.sites.len())),
-            objects: Vec::with_capacity(total(|o| o.objects.len())),
-            object_velocities: Vec::with_capacity(total(|o| o.object_velocities.len())),
-            contact_forces: Vec::with_capacity(total(|o| o.contact_forces.len())),
-        };
-        for o in per {
-            out.q.extend_from_slice(&o.q);
-            out.qd.extend_from_slice(&o.qd);
-            out.sites.extend_from_slice(&o.sites);
-            out.objects.extend_from_slice(&o.objects);
-            out.object_velocities
-                .extend_from_slice(&o.object_velocities);
-            out.contact_forces.extend_from_slice(&o.contact_forces);
-        }
-        out
+        concat(&per)
     }
+}
+
+/// The worlds' observations one after the other.
+fn concat(per: &[&Observation]) -> Observation {
+    let total = |f: fn(&Observation) -> usize| per.iter().map(|o| f(o)).sum::<usize>();
+    let mut out = Observation {
+        q: Vec::with_capacity(total(|o| o.q.len())),
+        qd: Vec::with_capacity(total(|o| o.qd.len())),
+        sites: Vec::with_capacity(total(|o| o.sites.len())),
+        objects: Vec::with_capacity(total(|o| o.objects.len())),
+        object_velocities: Vec::with_capacity(total(|o| o.object_velocities.len())),
+        contact_forces: Vec::with_capacity(total(|o| o.contact_forces.len())),
+    };
+    for o in per {
+        out.q.extend_from_slice(&o.q);
+        out.qd.extend_from_slice(&o.qd);
+        out.sites.extend_from_slice(&o.sites);
+        out.objects.extend_from_slice(&o.objects);
+        out.object_velocities
+            .extend_from_slice(&o.object_velocities);
+        out.contact_forces.extend_from_slice(&o.contact_forces);
+    }
+    out
 }
 
 /// One world's observation.
@@ -237,15 +242,6 @@ mod tests {
     use crate::mjcf;
     use crate::scene::RobotSpec;
     use crate::world::{ObjectSpec, Shape, TableSpec, WorldOptions};
-
-    fn eq(a: &Observation, b: &Observation) -> bool {
-        a.q == b.q
-            && a.qd == b.qd
-            && a.sites == b.sites
-            && a.objects == b.objects
-            && a.object_velocities == b.object_velocities
-            && a.contact_forces == b.contact_forces
-    }
 
     #[test]
     fn observe_reports_each_world_as_it_is_after_steps_and_resets() {
@@ -292,31 +288,22 @@ mod tests {
         };
         let mut env = VecEnv::new(world, 3, 5, noise).unwrap();
         let as_now = |env: &VecEnv| {
-            let mut all = Observation::default();
-            for w in &env.envs {
-                let o = observation(w);
-                all.q.extend(o.q);
-                all.qd.extend(o.qd);
-                all.sites.extend(o.sites);
-                all.objects.extend(o.objects);
-                all.object_velocities.extend(o.object_velocities);
-                all.contact_forces.extend(o.contact_forces);
-            }
-            all
+            let each: Vec<Observation> = env.envs.iter().map(observation).collect();
+            concat(&each.iter().collect::<Vec<_>>())
         };
-        assert!(eq(&env.observe(), &as_now(&env)));
+        assert_eq!(env.observe(), as_now(&env));
         let targets: Vec<f64> = (0..3 * m.dof()).map(|k| 0.1 * (k % 7) as f64).collect();
         for _ in 0..3 {
             env.step(&targets).unwrap();
         }
         let stepped = env.observe();
-        assert!(eq(&stepped, &as_now(&env)));
+        assert_eq!(stepped, as_now(&env));
         // World 1 back at the start, the others as stepped.
         env.reset(&[1], None, None).unwrap();
         let after = env.observe();
-        assert!(eq(&after, &as_now(&env)));
+        assert_eq!(after, as_now(&env));
         assert_ne!(after.q, stepped.q);
         env.step(&targets).unwrap();
-        assert!(eq(&env.observe(), &as_now(&env)));
+        assert_eq!(env.observe(), as_now(&env));
     }
 }
