@@ -4,12 +4,14 @@ camera-to-simulator transform (:class:`HandObjectTrack`), and its settings
 
 from __future__ import annotations
 
+import dataclasses
+import math
 import os
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from dexman import _artifacts
+from dexman import _artifacts, _rotations
 from dexman.errors import InvalidInputError
 from dexman.sources import MocapDemo
 
@@ -111,11 +113,22 @@ class HandObjectTrack:
     provenance: dict[str, str] = field(default_factory=dict)
     """What produced each quantity: ``intrinsics``, ``hands``, ``masks``, ``hand_masks``,
     ``depth``, ``mesh``, ``object_poses`` and ``body``, each a sidecar's file name or an
-    estimator (with its model)."""
+    estimator (with its model); ``window`` (:mod:`dexman.perception.window`) and ``rate``
+    (:meth:`resample`) say which part of the recording the track holds and at what rate."""
+    source_times: np.ndarray | None = None
+    """``(T,)`` seconds of the original recording at each frame, once the track was cut or
+    resampled (None: frame ``k`` is at ``k / fps``)."""
 
     @property
     def num_frames(self) -> int:
         return len(self.T_cam_obj)
+
+    @property
+    def times(self) -> np.ndarray:
+        """``(T,)`` seconds of the original recording at each frame."""
+        if self.source_times is not None:
+            return self.source_times
+        return np.arange(self.num_frames) / self.fps
 
     @property
     def hands(self) -> np.ndarray:
@@ -156,6 +169,8 @@ class HandObjectTrack:
         if self.masks is not None:
             meta["mask_shape"] = list(self.masks.shape)
             arrays["masks_packed"] = np.packbits(self.masks, axis=-1)
+        if self.source_times is not None:
+            arrays["source_times"] = self.source_times
         _artifacts.save(directory, "track", meta, arrays)
 
     @classmethod
@@ -179,13 +194,100 @@ class HandObjectTrack:
                 meta["timings"],
                 _unpack_masks(z, meta),
                 meta.get("provenance", {}),
+                z.get("source_times"),
             )
         except KeyError as exc:
             raise InvalidInputError(f"{directory}: not a saved HandObjectTrack (no {exc})") from exc
 
+    def cut(self, start: int, stop: int) -> HandObjectTrack:
+        """Frames ``start`` to ``stop`` (exclusive) of the track; :attr:`times` keeps the
+        seconds of the original recording. Notes and provenance are copied, not extended."""
+        n = self.num_frames
+        if not (isinstance(start, (int, np.integer)) and isinstance(stop, (int, np.integer))
+                and 0 <= start < stop <= n):  # fmt: skip
+            raise InvalidInputError(f"start, stop: frames with 0 <= start < stop <= {n}, "
+                                    f"got {start!r}, {stop!r}")  # fmt: skip
+        sl = slice(int(start), int(stop))
+        return dataclasses.replace(
+            self,
+            hands_cam=self.hands_cam[sl].copy(),
+            hand_valid=self.hand_valid[sl].copy(),
+            T_cam_obj=self.T_cam_obj[sl].copy(),
+            pose_valid=self.pose_valid[sl].copy(),
+            confidence=self.confidence[sl].copy(),
+            masks=None if self.masks is None else self.masks[sl].copy(),
+            source_times=np.array(self.times[sl], np.float64),
+            notes=list(self.notes),
+            timings=dict(self.timings),
+            provenance=dict(self.provenance),
+        )
+
+    def resample(self, fps: float) -> HandObjectTrack:
+        """The track at ``fps`` frames per second over the same span, from its first frame.
+
+        Frame ``k`` is at ``times[0] + k / fps`` seconds (as many frames as fit before the last
+        one). Between the two source frames around it: hand keypoints and object positions
+        are linear in time, object rotations are slerped (the shorter arc between the
+        (w, x, y, z) quaternions, i.e. ``R0 exp(a log(R0ᵀ R1))``); a hand is missing (NaN,
+        invalid) when it is missing in either of the two, so no detection is made up across a
+        gap. ``pose_valid``, ``confidence`` and ``masks`` are the nearest source frame's. A
+        frame that falls on a source frame is that frame exactly. The same rate returns an
+        unchanged copy. ``provenance["rate"]`` and a note say what was done.
+
+        Raises:
+            InvalidInputError: ``fps`` is not a positive finite number.
+        """
+        try:
+            fps = float(fps)
+        except (TypeError, ValueError):
+            fps = math.nan
+        if not (math.isfinite(fps) and fps > 0):
+            raise InvalidInputError(f"fps: a positive number of frames per second, got {fps!r}")
+        n, src = self.num_frames, float(self.fps)
+        out = dataclasses.replace(
+            self, notes=list(self.notes), timings=dict(self.timings),
+            provenance=dict(self.provenance),
+        )  # fmt: skip
+        if abs(fps - src) <= 1e-9 * src:
+            out.provenance["rate"] = f"{src:g} Hz, the recording's own"
+            return out
+        m = math.floor((n - 1) / src * fps + 1e-9) + 1
+        u = np.arange(m) * (src / fps)  # positions in source frames
+        whole = np.abs(u - np.round(u)) < 1e-9
+        u[whole] = np.round(u[whole])
+        i0 = np.minimum(np.floor(u).astype(np.int64), n - 1)
+        i1 = np.minimum(i0 + 1, n - 1)
+        a = u - i0
+        on = a == 0
+        near = np.minimum(np.floor(u + 0.5).astype(np.int64), n - 1)
+        h0, h1 = self.hands_cam[i0], self.hands_cam[i1]
+        w = a[:, None, None, None]
+        hands = np.where(on[:, None, None, None], h0, (1 - w) * h0 + w * h1)
+        valid = self.hand_valid[i0] & (self.hand_valid[i1] | on[:, None])
+        hands[~valid] = np.nan
+        P0, P1 = self.T_cam_obj[i0], self.T_cam_obj[i1]
+        T = P0.copy()
+        mid = ~on
+        T[mid, :3, 3] = (1 - a[mid, None]) * P0[mid, :3, 3] + a[mid, None] * P1[mid, :3, 3]
+        T[mid, :3, :3] = _slerp(P0[mid, :3, :3], P1[mid, :3, :3], a[mid])
+        out.hands_cam, out.hand_valid, out.T_cam_obj = hands, valid, T
+        out.pose_valid = self.pose_valid[near].copy()
+        out.confidence = self.confidence[near].copy()
+        out.masks = None if self.masks is None else self.masks[near]
+        out.source_times = self.times[0] + np.arange(m) / fps
+        out.fps = fps
+        how = (
+            "positions linear in time, rotations by slerp, a hand missing next to a missing "
+            "frame; pose validity, confidence and masks of the nearest frame"
+        )
+        out.provenance["rate"] = f"{src:g} Hz resampled to {fps:g} Hz ({how})"
+        out.notes.append(f"rate: {src:g} Hz resampled to {fps:g} Hz, {n} -> {m} frames")
+        return out
+
     @classmethod
     def from_mocap(cls, demo: MocapDemo) -> HandObjectTrack:
-        """A track of a mocap demo: the simulator frame is the camera frame."""
+        """A track of a mocap demo at the file's rate, every frame: the simulator frame is the
+        camera frame (:func:`dexman.perception.window.prepare` cuts and resamples it)."""
         valid = np.isfinite(demo.hands).all(axis=(2, 3))
         th = demo.table_height
         if th is None:
@@ -210,3 +312,14 @@ class HandObjectTrack:
             ["mocap: no perception"],
             provenance={"all": f"mocap: {demo.path}"},
         )
+
+
+def _slerp(R0: np.ndarray, R1: np.ndarray, a: np.ndarray) -> np.ndarray:
+    """``(N, 3, 3)`` rotations a fraction ``a (N,)`` of the way from ``R0`` to ``R1`` along
+    the shorter arc: ``R0 exp(a log(R0ᵀ R1))``, the slerp of their quaternions."""
+    from scipy.spatial.transform import Rotation
+
+    if len(a) == 0:
+        return R0.copy()
+    rel = Rotation.from_matrix(np.swapaxes(R0, -1, -2) @ R1).as_rotvec()
+    return R0 @ _rotations.exp(rel * np.asarray(a)[:, None])
