@@ -56,7 +56,7 @@ from dexman import robot as robot_mod
 from dexman.errors import InvalidInputError
 from dexman.neural_ik import NeuralIK, NeuralIKConfig
 
-__all__ = ["Reference", "human_wrist_frames", "retarget"]
+__all__ = ["Reference", "human_wrist_frames", "retarget", "wrist_targets"]
 
 WRIST, INDEX_MCP, MIDDLE_MCP, RING_MCP = 0, 5, 9, 13
 TIPS = (4, 8, 12, 16, 20)
@@ -238,6 +238,44 @@ def _gaussian_smooth(x: np.ndarray, sigma: float) -> np.ndarray:
     return np.stack([np.convolve(pad[:, c], k, mode="valid") for c in range(x.shape[1])], axis=1)
 
 
+def wrist_targets(
+    keypoints: Any, robot: str | robot_mod.Robot, target_smoothing: float = 2.0
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The robot wrists' IK targets before their refit to the hand (steps 1–2 of the module
+    docstring): human keypoints ``(T, 2, 21, 3)`` (simulator frame, NaN where not detected) →
+    ``(targets (T, H, 4, 4), keypoints (T, H, 21, 3), detected (T, H))``, the keypoints with
+    their gaps filled. A hand never detected is idle: its target is the neutral wrist and its
+    keypoints a stand-in hand of the robot's size, so that the steps after run unchanged."""
+    r = robot if isinstance(robot, robot_mod.Robot) else robot_mod.load(robot)
+    kp = np.asarray(keypoints, dtype=np.float64)
+    if kp.ndim != 4 or kp.shape[1:] != (2, 21, 3) or len(kp) == 0:
+        raise InvalidInputError(f"hands: expected shape (T, 2, 21, 3), got {kp.shape}")
+    if np.isinf(kp).any():
+        raise InvalidInputError("hands: contains inf (use NaN for frames without a detection)")
+    if r.hands != robot_mod.HANDS:
+        raise InvalidInputError(f"robot: needs both hands {robot_mod.HANDS}, has {r.hands}")
+    kp, detected = _fill_gaps(kp)
+    idle = ~detected.any(axis=0)
+    sides = r.hands
+    q_neutral = r.neutral()
+    wrist0 = r.wrist_poses(q_neutral)
+    for h in np.flatnonzero(idle):
+        kp[:, h] = _neutral_human_hand(r, sides[h])
+    targets = human_wrist_frames(kp, sides)
+
+    # The wrist frame the keypoint construction gives on the robot itself, relative to its
+    # wrist site: a fixed rotation to take off the human frames.
+    kp0 = r.keypoints(q_neutral).positions
+    own = np.repeat(wrist0[:, None, :3, 3], 21, axis=1)
+    for name, idx in (("index_mcp", INDEX_MCP), ("middle_mcp", MIDDLE_MCP),
+                      ("ring_mcp", RING_MCP)):  # fmt: skip
+        own[:, idx] = kp0[:, robot_mod.KEYPOINTS.index(name)]
+    offset = np.linalg.inv(wrist0) @ human_wrist_frames(own[None], sides)[0]  # (H, 4, 4)
+    targets = _smooth_frames(targets @ np.linalg.inv(offset)[None], target_smoothing)
+    targets[:, idle] = wrist0[idle]
+    return targets, kp, detected
+
+
 def retarget(
     track: Any,
     *,
@@ -286,27 +324,12 @@ def retarget(
         raise InvalidInputError("hands: contains inf (use NaN for frames without a detection)")
     if r.hands != robot_mod.HANDS:
         raise InvalidInputError(f"robot: needs both hands {robot_mod.HANDS}, has {r.hands}")
-    kp, detected = _fill_gaps(kp)
+    targets, kp, detected = wrist_targets(kp, r, target_smoothing)
     idle = ~detected.any(axis=0)
     sides = r.hands
     q_neutral = r.neutral()
     wrist0 = r.wrist_poses(q_neutral)
-    # An idle hand (never seen: a one-hand demo) holds the robot's neutral pose; it is given a
-    # stand-in hand of the right size so that the steps below run unchanged.
-    for h in np.flatnonzero(idle):
-        kp[:, h] = _neutral_human_hand(r, sides[h])
-    targets = human_wrist_frames(kp, sides)
-
-    # The wrist frame the keypoint construction gives on the robot itself, relative to its
-    # wrist site: a fixed rotation to take off the human frames.
     kp0 = r.keypoints(q_neutral).positions
-    own = np.repeat(wrist0[:, None, :3, 3], 21, axis=1)
-    for name, idx in (("index_mcp", INDEX_MCP), ("middle_mcp", MIDDLE_MCP),
-                      ("ring_mcp", RING_MCP)):  # fmt: skip
-        own[:, idx] = kp0[:, robot_mod.KEYPOINTS.index(name)]
-    offset = np.linalg.inv(wrist0) @ human_wrist_frames(own[None], sides)[0]  # (H, 4, 4)
-    targets = _smooth_frames(targets @ np.linalg.inv(offset)[None], target_smoothing)
-    targets[:, idle] = wrist0[idle]
 
     # Fingers: human tips in the wrist frame, rescaled, through the neural IK; the wrist frame
     # refitted to the whole hand.
