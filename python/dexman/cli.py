@@ -58,12 +58,14 @@ def _synth(args) -> int:
 
 def _perceive(args) -> int:
     from dexman import perception
+    from dexman.perception import window
     from dexman.sources import load_demo
 
     t0 = time.perf_counter()
     demo = load_demo(args.demo)
     cfg = _estimators(args, perception.PerceptionConfig(method=args.method))
     track = perception.perceive(demo, cfg, log=lambda m: print(f"  {m}"))
+    track = window.prepare(track)  # the manipulation window, at the control rate
     out = Path(args.out)
     track.save(out)
     report = {
@@ -112,12 +114,16 @@ def _estimators(args, cfg):
 
 def _load_track(src: Path):
     from dexman import perception
+    from dexman.perception import window
     from dexman.sources import load_demo
 
     if (src / "track.json").exists():
-        return perception.HandObjectTrack.load(src)
-    print(f"perceiving {src} ...")
-    return perception.perceive(load_demo(src), log=lambda m: print(f"  {m}"))
+        track = perception.HandObjectTrack.load(src)
+    else:
+        print(f"perceiving {src} ...")
+        track = perception.perceive(load_demo(src), log=lambda m: print(f"  {m}"))
+    # The manipulation window (unless the track has one) at the control rate.
+    return window.prepare(track)
 
 
 def _train(args) -> int:

@@ -10,6 +10,7 @@ from dataclasses import dataclass, field
 from dexman import robot as robot_mod
 from dexman.errors import InvalidInputError
 from dexman.perception.track import PerceptionConfig
+from dexman.perception.window import WindowConfig
 from dexman.rl.runs import TrainConfig
 
 __all__ = ["PRESETS", "PipelineConfig"]
@@ -30,6 +31,8 @@ class PipelineConfig:
     robot: str = robot_mod.DEFAULT_ROBOT
     """The robot of every stage: a built-in name or a description's path
     (:func:`dexman.robot.load`)."""
+    window: WindowConfig = field(default_factory=WindowConfig)
+    """The manipulation window the perceived track is cut to (:mod:`dexman.perception.window`)."""
 
     def __post_init__(self) -> None:
         if not (isinstance(self.rollouts, int) and self.rollouts >= 1):
@@ -48,7 +51,8 @@ class PipelineConfig:
             p = dict(d.pop("perception", {}))
             if "scales" in p:
                 p["scales"] = tuple(p["scales"])
-            return cls(train=train, perception=PerceptionConfig(**p), **d)
+            window = WindowConfig(**d.pop("window", {}))
+            return cls(train=train, perception=PerceptionConfig(**p), window=window, **d)
         except TypeError as exc:
             raise InvalidInputError(f"config: {exc}") from exc
 
