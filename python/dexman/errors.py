@@ -14,6 +14,7 @@ __all__ = [
     "DemoError",
     "DexmanError",
     "InvalidInputError",
+    "OutOfReachError",
     "RobotModelError",
 ]
 
@@ -48,6 +49,12 @@ class RobotModelError(DexmanError, ValueError):
 class DemoError(DexmanError):
     """A demo could not be read, or lacks what a stage needs: the file and, where it applies,
     the frame or the missing sidecar."""
+
+
+class OutOfReachError(DemoError):
+    """A demo's motion stays beyond the robot's reach: the message names the wrist, by how
+    much it misses (metres) and when (seconds from the start of the track), e.g. "the right
+    wrist is 0.31 m out of reach from 2.10 s to 3.40 s"."""
 
 
 class DatasetError(DexmanError):

@@ -11,6 +11,7 @@ from dexman import robot as robot_mod
 from dexman.errors import InvalidInputError
 from dexman.perception.track import PerceptionConfig
 from dexman.perception.window import WindowConfig
+from dexman.reach import ReachConfig
 from dexman.rl.runs import TrainConfig
 
 __all__ = ["PRESETS", "PipelineConfig"]
@@ -31,6 +32,8 @@ class PipelineConfig:
     robot: str = robot_mod.DEFAULT_ROBOT
     """The robot of every stage: a built-in name or a description's path
     (:func:`dexman.robot.load`)."""
+    reach: ReachConfig = field(default_factory=ReachConfig)
+    """The reach test, the placement for reach and the refusal (:mod:`dexman.reach`)."""
     window: WindowConfig = field(default_factory=WindowConfig)
     """The manipulation window the perceived track is cut to (:mod:`dexman.perception.window`)."""
 
@@ -48,6 +51,7 @@ class PipelineConfig:
         d = dict(d)
         try:
             train = TrainConfig.from_dict(d.pop("train", {}))
+            d["reach"] = ReachConfig(**d.get("reach", {}))
             p = dict(d.pop("perception", {}))
             if "scales" in p:
                 p["scales"] = tuple(p["scales"])
