@@ -10,6 +10,8 @@ noise), ``body.npz`` (hips and pelvis) and, with ``pose_sidecar``, ``poses.npz``
 ``truth.npz``, the spec ``spec.json`` and the task in words ``task.txt``. With ``video``, the
 RGB frames are ``video.mp4`` instead.
 
+Long motion-capture takes (mocap ``.npz`` files) are :func:`generate_mocap`'s (``.mocap``).
+
 Frames: the generator works in the simulator frame (z up, the person where the robot stands,
 facing +x; see :mod:`dexman.sim`) and renders through ``T_sim_cam``; every sidecar is in the
 camera frame (OpenCV: x right, y down, z forward), as an estimator's output would be.
@@ -32,8 +34,10 @@ from dexman import _rotations as rotations
 from dexman import geom
 from dexman.errors import InvalidInputError
 from dexman.sources.synthetic.hand import OPEN_LIFT, grasp, hand_mesh, hand_template
+from dexman.sources.synthetic.mocap import MocapSpec, generate_mocap
 
 __all__ = ["HUMAN_PELVIS", "SIDECARS", "SynthSpec", "generate", "hand_template"]
+__all__ += ["MocapSpec", "generate_mocap"]
 
 SIDECARS = ("masks", "hand_masks", "object.obj", "hands.npz", "body.npz")
 """The optional sidecars :func:`generate` writes by default; ``"box.json"`` may be asked for."""
