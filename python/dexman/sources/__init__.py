@@ -18,8 +18,8 @@ name order), and optionally:
 
 A bare video file is a demo without sidecars. A mocap file is an ``.npz`` with ``hands
 (T, 2, 21, 3)`` in the simulator frame, ``object_vertices (V, 3)``, ``object_faces (F, 3)``,
-``object_poses (T, 4, 4)`` (object-to-simulator), ``fps`` and optionally ``table_height``; it
-skips perception.
+``object_poses (T, 4, 4)`` (object-to-simulator), ``fps`` and optionally ``table_height`` and
+``task`` (a string: the task in words); it skips perception.
 """
 
 from __future__ import annotations
@@ -249,6 +249,8 @@ class MocapDemo:
     """``(T, 4, 4)`` object-to-simulator."""
     fps: float
     table_height: float | None
+    task: str | None = None
+    """The task in words, when the file gives one."""
 
     @property
     def num_frames(self) -> int:
@@ -425,7 +427,8 @@ def _load_mocap(p: Path) -> MocapDemo:
         raise InvalidInputError(f"{p}: fps must be positive, got {fps}")
     th = float(z["table_height"]) if "table_height" in z else None
     v, f = np.asarray(z["object_vertices"], np.float64), np.asarray(z["object_faces"], np.int64)
-    return MocapDemo(p, p.stem, hands, v, f, poses, fps, th)
+    task = str(z["task"]).strip() if "task" in z and np.ndim(z["task"]) == 0 else ""
+    return MocapDemo(p, p.stem, hands, v, f, poses, fps, th, task or None)
 
 
 def find_demos(root: str | Path) -> list[Path]:

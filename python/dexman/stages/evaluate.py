@@ -73,14 +73,16 @@ class Evaluation:
 
 
 def task_text(demo, track: HandObjectTrack) -> str:
-    """The episode's task string: ``task.txt`` of the demo when there is one, else what the
-    track shows (which hands, which object)."""
+    """The episode's task string: ``task.txt`` of the demo (or a mocap file's ``task``) when
+    there is one, else what the track shows (which hands, which object)."""
     src = Path(demo.path)
     f = (src if src.is_dir() else src.parent) / "task.txt"
     if src.is_dir() and f.exists():
         text = f.read_text().strip()
         if text:
             return text
+    if getattr(demo, "task", None):
+        return demo.task
     used = track.hand_valid.any(axis=0)
     hands = "both hands" if used.all() else ("the left hand" if used[0] else "the right hand")
     obj = getattr(demo, "mesh_name", None) or "object"
