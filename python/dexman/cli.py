@@ -44,6 +44,16 @@ def _synth(args) -> int:
     seed = args.seed
     if args.spec in PRESETS:
         spec = synthetic.SynthSpec(**PRESETS[args.spec])
+    elif _is_mocap_spec(args.spec):
+        if args.frames:
+            raise DexmanError("--frames: a mocap spec sets its own length (its phases' times)")
+        mocap = synthetic.MocapSpec.from_json(args.spec)
+        if seed is None:  # a take's <stem>.spec.json records the seed it was written with
+            seed = json.loads(Path(args.spec).read_text()).get("seed", 0)
+        out = synthetic.generate_mocap(mocap, args.out, seed=seed)
+        with np.load(out) as z:
+            print(f"wrote {len(z['hands'])} frames of {mocap.name!r} to {out}")
+        return 0
     else:
         spec = synthetic.SynthSpec.from_json(args.spec)
         if seed is None:  # a demo's spec.json records the seed it was written with
@@ -54,6 +64,16 @@ def _synth(args) -> int:
     out = synthetic.generate(spec, args.out, seed=seed or 0)
     print(f"wrote {spec.frames} frames of {spec.name!r} to {out}")
     return 0
+
+
+def _is_mocap_spec(path: str) -> bool:
+    """Whether ``path`` is a JSON mocap spec (:class:`~dexman.sources.synthetic.MocapSpec`,
+    which has a ``kind``) rather than a video demo's."""
+    try:
+        data = json.loads(Path(path).read_text())
+    except (OSError, ValueError):
+        return False
+    return isinstance(data, dict) and "kind" in data
 
 
 def _perceive(args) -> int:
@@ -282,8 +302,12 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("--no-demo", action="store_true", help="draw the simulation only")
     r.set_defaults(run=_render)
     s = sub.add_parser("synth", help="write a synthetic demo with ground truth")
-    s.add_argument("spec", help=f"a preset ({', '.join(PRESETS)}) or a JSON spec file")
-    s.add_argument("--out", required=True)
+    s.add_argument(
+        "spec",
+        help=f"a preset ({', '.join(PRESETS)}) or a JSON spec file: a video demo's (SynthSpec) "
+        "or a mocap take's (MocapSpec, with a kind)",
+    )
+    s.add_argument("--out", required=True, help="a folder; for a mocap take also a .npz path")
     s.add_argument("--seed", type=int, default=None, help="default: the spec's, else 0")
     s.add_argument("--frames", type=int, default=None)
     s.set_defaults(run=_synth)
