@@ -94,7 +94,7 @@ class MocapSpec:
     start_distance: Range = (0.3, 0.6)
     """Distance from the wrist keypoint to the object frame's origin in the first frame."""
     start_direction: tuple[float, float, float] | None = None
-    """Where the wrist starts from the object (unit-normalised, jittered by up to 0.2 rad);
+    """Where the wrist starts from the object (unit-normalised, turned by about 0.2 rad per seed);
     ``None``: back, out to the hand's side and a little up, towards the person's hip."""
     lift: Range | None = None
     """How far the grasp (the palm) rises above where it took the object."""
