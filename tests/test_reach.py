@@ -261,6 +261,21 @@ def test_the_helpers_check_their_input(g1):
     spans = reach.out_of_reach_spans(np.array([[0.1], [0.2], [0.0], [0.3]]),
                                      np.array([[True], [True], [False], [True]]))  # fmt: skip
     assert spans == [(0, 0, 1, 0.2), (0, 3, 3, 0.3)]
+    # 10 frames at 10 Hz: the left wrist out from frame 2 to 6 (0.5 s), 1 m at most.
+    miss = np.zeros((10, 2))
+    miss[2:7, 0] = [0.2, 0.5, 1.0, 0.4, 0.1]
+    cfg = reach.ReachConfig(max_span=0.45)
+    times = 7.0 + np.arange(10) / 10  # cut from a recording at 7 s
+    with pytest.raises(OutOfReachError) as err:
+        reach.refuse(miss, np.ones((10, 2), bool), 10.0, ("left", "right"), cfg, "d: ", "", times)
+    assert str(err.value).startswith("d: the left wrist is 1.00 m out of reach from 0.20 s to "
+                                     "0.60 s (7.20–7.60 s of the recording) (")  # fmt: skip
+    reach.refuse(
+        miss, np.ones((10, 2), bool), 10.0, ("left", "right"), reach.ReachConfig(max_span=0.5)
+    )
+    relevant = np.ones((10, 2), bool)
+    relevant[4] = False  # the frames that matter split it: neither part is long enough
+    reach.refuse(miss, relevant, 10.0, ("left", "right"), cfg)
     M = reach.yaw_shift([1.0, 2.0, 3.0], 0.1, -0.2, np.pi / 2)
     np.testing.assert_allclose(M @ [1.0, 2.0, 3.0, 1.0], [1.1, 1.8, 3.0, 1.0], atol=1e-12)
     np.testing.assert_allclose(M @ [2.0, 2.0, 3.0, 1.0], [1.1, 2.8, 3.0, 1.0], atol=1e-12)

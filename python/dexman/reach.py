@@ -329,13 +329,15 @@ def out_of_reach_spans(miss, out) -> list[tuple[int, int, int, float]]:
 
 
 def refuse(miss, relevant, fps: float, sides, config: ReachConfig, where: str = "",
-           note: str = "") -> None:  # fmt: skip
+           note: str = "", times=None) -> None:  # fmt: skip
     """Raises :class:`~dexman.errors.OutOfReachError` when a wrist misses by more than
     ``config.tolerance`` over frames where ``relevant (T, H)`` holds for longer than
     ``config.max_span`` seconds; the message names each such wrist's longest span ("the right
     wrist is 0.31 m out of reach from 2.10 s to 3.40 s": the largest miss in the span, and
     the times of its first and last frames from the start of the track). ``where`` starts
-    the message (the demo's path) and ``note`` ends it (how the demo was placed)."""
+    the message (the demo's path) and ``note`` ends it (how the demo was placed); with
+    ``times (T,)``, the seconds of the original recording at each frame of a track cut from
+    it, the span is also named in those."""
     if config.max_span is None:
         return
     miss = np.asarray(miss)
@@ -346,8 +348,9 @@ def refuse(miss, relevant, fps: float, sides, config: ReachConfig, where: str = 
     phrases = []
     for h in sorted({s[0] for s in long}):
         _, a, b, m = max((s for s in long if s[0] == h), key=lambda s: (s[2] - s[1], s[3]))
+        source = "" if times is None else f" ({times[a]:.2f}–{times[b]:.2f} s of the recording)"
         phrases.append(f"the {sides[h]} wrist is {m:.2f} m out of reach "
-                       f"from {a / fps:.2f} s to {b / fps:.2f} s")  # fmt: skip
+                       f"from {a / fps:.2f} s to {b / fps:.2f} s{source}")  # fmt: skip
     more = f"; {len(long)} such spans in all" if len(long) > len(phrases) else ""
     raise OutOfReachError(
         f"{where}{'; '.join(phrases)} (longer than reach.max_span = {config.max_span:g} s of "
@@ -400,9 +403,10 @@ class DemoReach:
         total = self.weights.sum()
         return float((self.weights * reached).sum() / total) if total > 0 else 1.0
 
-    def refuse(self, result: Reach, where: str = "", note: str = "") -> None:
+    def refuse(self, result: Reach, where: str = "", note: str = "", times=None) -> None:
         """:func:`refuse` over the frames that matter."""
-        refuse(result.miss, self.matters, self.fps, self.robot.hands, self.config, where, note)
+        refuse(result.miss, self.matters, self.fps, self.robot.hands, self.config, where, note,
+               times)  # fmt: skip
 
     def search(self, pivot, footprint, allowed, q_ref=None) -> tuple[float, float, float]:
         """``(dx, dy, yaw)`` of :func:`yaw_shift` about ``pivot`` that reaches the most of

@@ -35,7 +35,7 @@ def check_reach(
                                  track.faces, track.fps, near=config.near)  # fmt: skip
     relevant &= reference.detected.any(axis=0)
     reach_mod.refuse(reference.wrist_pos_error, relevant, reference.fps, reference.hands,
-                     config, where)  # fmt: skip
+                     config, where, times=track.source_times)  # fmt: skip
 
 
 def run(ctx, track: HandObjectTrack, placed: PlacedScene) -> Reference:

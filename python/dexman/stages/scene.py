@@ -140,7 +140,7 @@ def place(
             note = f"; placed for reach: shifted by ({dx:.3f}, {dy:.3f}) m, turned by {yaw:.3f} rad"
         else:
             note = "; as given: no placement for reach reaches more" if reach.place else ""
-        demo.refuse(after, where, note)
+        demo.refuse(after, where, note, track.source_times)
     obj = sim.SceneObject("object", track.vertices, track.faces, T, density)
     scene = sim.Scene(table, [obj], robot=robot)
     return PlacedScene(scene, C, info)
