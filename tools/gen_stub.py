@@ -38,7 +38,7 @@ U32 = npt.NDArray[np.uint32]
 __version__: str
 """
 
-_OBJECTS = "list[tuple[F64, I64, F64, float, bool]]"
+_OBJECTS = "list[tuple[F64, I64, F64, float, bool, list[F64] | None]]"
 
 # Parameter types by name; `= None` defaults add `| None`.
 PARAMS: dict[str, str] = {

@@ -111,10 +111,12 @@ def register_batch(
     """
 
 def rollout_objects(
-    table: list[float] | None, objects: list[tuple[F64, I64, F64, float, bool]], steps: int
+    table: list[float] | None,
+    objects: list[tuple[F64, I64, F64, float, bool, list[F64] | None]],
+    steps: int,
 ) -> F64:
     """Object poses `(steps + 1, O, 4, 4)` of a world of a table (`[height, cx, cy, sx, sy,
-    thickness]` or None) and objects `(vertices, faces, T (4,4), density, decompose)`.
+    thickness]` or None) and objects `(vertices, faces, T (4,4), density, decompose, parts)`.
     """
 
 def sample_stable_pose(
@@ -218,7 +220,7 @@ class VecEnvCore:
         contact_sites: list[int],
         gravity_compensation: bool,
         table: list[float] | None,
-        objects: list[tuple[F64, I64, F64, float, bool]],
+        objects: list[tuple[F64, I64, F64, float, bool, list[F64] | None]],
         num_envs: int,
         seed: int,
         object_pos_noise: float,

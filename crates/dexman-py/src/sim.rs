@@ -81,13 +81,15 @@ pub fn sample_stable_pose<'py>(
     ))
 }
 
-/// `(vertices (V,3), faces (F,3), T (4,4), density, decompose)` per object.
+/// `(vertices (V,3), faces (F,3), T (4,4), density, decompose, parts)` per object; `parts`,
+/// when given, is a list of `(K, 3)` point sets whose convex hulls are the object's shape.
 pub type ObjectArgs<'py> = Vec<(
     PyReadonlyArray2<'py, f64>,
     PyReadonlyArray2<'py, i64>,
     PyReadonlyArray2<'py, f64>,
     f64,
     bool,
+    Option<Vec<PyReadonlyArray2<'py, f64>>>,
 )>;
 
 fn table_spec(t: [f64; 6]) -> TableSpec {
@@ -101,7 +103,7 @@ fn table_spec(t: [f64; 6]) -> TableSpec {
 
 fn object_specs(objects: &ObjectArgs) -> PyResult<Vec<ObjectSpec>> {
     let mut specs = Vec::with_capacity(objects.len());
-    for (k, (v, f, t, density, decompose)) in objects.iter().enumerate() {
+    for (k, (v, f, t, density, decompose, parts)) in objects.iter().enumerate() {
         let arg = format!("objects[{k}]");
         let vertices = points(v, &arg)?.to_vec();
         let faces = faces(f, &arg)?
@@ -109,10 +111,16 @@ fn object_specs(objects: &ObjectArgs) -> PyResult<Vec<ObjectSpec>> {
             .map(|x| x.map(|i| i.clamp(0, u32::MAX as i64) as u32))
             .collect();
         let pose = Rigid::from_row_major(&format!("{arg}.pose"), &matrix4(t, &arg)?).py_err()?;
-        let shape = if *decompose {
-            Shape::ConvexDecomposition
-        } else {
-            Shape::ConvexHull
+        let shape = match parts {
+            Some(parts) => Shape::Convexes(
+                parts
+                    .iter()
+                    .enumerate()
+                    .map(|(i, p)| points(p, &format!("{arg}.parts[{i}]")).map(|p| p.to_vec()))
+                    .collect::<PyResult<_>>()?,
+            ),
+            None if *decompose => Shape::ConvexDecomposition,
+            None => Shape::ConvexHull,
         };
         specs.push(ObjectSpec {
             vertices,
@@ -126,7 +134,7 @@ fn object_specs(objects: &ObjectArgs) -> PyResult<Vec<ObjectSpec>> {
 }
 
 /// Object poses `(steps + 1, O, 4, 4)` of a world of a table (`[height, cx, cy, sx, sy,
-/// thickness]` or None) and objects `(vertices, faces, T (4,4), density, decompose)`.
+/// thickness]` or None) and objects `(vertices, faces, T (4,4), density, decompose, parts)`.
 #[allow(clippy::type_complexity)]
 #[pyfunction]
 pub fn rollout_objects<'py>(

@@ -2,7 +2,8 @@
 //! control period with substeps, and reading object poses and velocities.
 //!
 //! Frames: world z up (gravity −z), metres, seconds. Object shapes are the convex hull of the
-//! mesh, or a convex decomposition of it (parry's VHACD) for concave objects.
+//! mesh, a convex decomposition of it (parry's VHACD), or convex parts made beforehand (a
+//! simplified hull, or a decomposition by another tool) for concave objects.
 
 use crate::error::{invalid, Result};
 use dexman_geom::types::check_points;
@@ -11,7 +12,7 @@ use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 use rapier3d_f64::math::{Pose, Rotation, Vector};
 use rapier3d_f64::prelude::{
     ColliderBuilder, ColliderHandle, FrictionModel, InteractionGroups, PhysicsWorld,
-    RigidBodyBuilder, RigidBodyHandle,
+    RigidBodyBuilder, RigidBodyHandle, SharedShape,
 };
 
 /// Physics settings; the defaults are the paper's (30 Hz control, 4 substeps).
@@ -61,10 +62,16 @@ pub struct TableSpec {
 }
 
 /// How an object's mesh becomes a collision shape.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, PartialEq)]
 pub enum Shape {
+    /// The convex hull of the mesh's vertices.
     ConvexHull,
+    /// parry's VHACD of the mesh (vertices and faces).
     ConvexDecomposition,
+    /// The union of convex parts, each the convex hull of its points (object frame, metres);
+    /// the mesh's vertices and faces then give no shape. One part is a plain convex collider,
+    /// several a compound.
+    Convexes(Vec<Vec<P3>>),
 }
 
 /// A rigid object: mesh (object frame), pose, density (kg/m³).
@@ -97,6 +104,26 @@ pub(crate) fn from_pose(p: &Pose) -> Rigid {
 /// Volume of the convex hull of `points` (0 when they span no volume).
 pub(crate) fn hull_volume(points: &[Vector]) -> f64 {
     ColliderBuilder::convex_hull(points).map_or(0.0, |b| b.density(1.0).build().mass())
+}
+
+/// `points` as rapier vectors, refused when their convex hull spans no volume (relative to
+/// their extent from the origin) or when there are fewer than four.
+fn solid_points(arg: &str, points: &[P3]) -> Result<Vec<Vector>> {
+    let pts: Vec<Vector> = points
+        .iter()
+        .map(|p| Vector::new(p[0], p[1], p[2]))
+        .collect();
+    let extent = points
+        .iter()
+        .map(|p| Vector3::new(p[0], p[1], p[2]).norm())
+        .fold(0.0, f64::max);
+    if pts.len() < 4 || !(hull_volume(&pts) > 1e-9 * extent.powi(3)) {
+        return Err(invalid(
+            arg,
+            "the mesh spans no volume (flat, a line or a point)",
+        ));
+    }
+    Ok(pts)
 }
 
 /// An empty world with the options' gravity, substep length and contact settings.
@@ -166,30 +193,36 @@ pub(crate) fn insert_object(
             format!("density must be positive, got {}", obj.density),
         ));
     }
-    let pts: Vec<Vector> = obj
-        .vertices
-        .iter()
-        .map(|p| Vector::new(p[0], p[1], p[2]))
-        .collect();
-    let extent = obj
-        .vertices
-        .iter()
-        .map(|p| Vector3::new(p[0], p[1], p[2]).norm())
-        .fold(0.0, f64::max);
-    if !(hull_volume(&pts) > 1e-9 * extent.powi(3)) {
-        return Err(invalid(
-            &arg,
-            "the mesh spans no volume (flat, a line or a point)",
-        ));
-    }
-    let builder = match obj.shape {
-        Shape::ConvexHull => ColliderBuilder::convex_hull(&pts).expect("volume checked above"),
+    let builder = match &obj.shape {
+        Shape::ConvexHull => {
+            let pts = solid_points(&arg, &obj.vertices)?;
+            ColliderBuilder::convex_hull(&pts).expect("volume checked")
+        }
         Shape::ConvexDecomposition => {
+            let pts = solid_points(&arg, &obj.vertices)?;
             if obj.faces.iter().flatten().any(|&i| i as usize >= pts.len()) || obj.faces.is_empty()
             {
                 return Err(invalid(&arg, "faces are empty or out of range"));
             }
             ColliderBuilder::convex_decomposition(&pts, &obj.faces)
+        }
+        Shape::Convexes(parts) => {
+            if parts.is_empty() {
+                return Err(invalid(&arg, "no convex parts"));
+            }
+            let mut shapes = Vec::with_capacity(parts.len());
+            for (i, part) in parts.iter().enumerate() {
+                let part_arg = format!("{arg}.parts[{i}]");
+                check_points(&part_arg, part)?;
+                let pts = solid_points(&part_arg, part)?;
+                let hull = SharedShape::convex_hull(&pts).expect("volume checked");
+                shapes.push((Pose::IDENTITY, hull));
+            }
+            if shapes.len() == 1 {
+                ColliderBuilder::new(shapes.pop().expect("one part").1)
+            } else {
+                ColliderBuilder::compound(shapes)
+            }
         }
     };
     let (h, _) = world.insert(
@@ -318,6 +351,53 @@ mod tests {
         .unwrap();
         let drift = (traj[300][0].t - traj[0][0].t).norm();
         assert!(drift < 1e-3, "drift {drift}");
+    }
+
+    fn cube_points(h: f64, c: [f64; 3]) -> Vec<P3> {
+        cube(h, Rigid::identity())
+            .vertices
+            .iter()
+            .map(|p| [p[0] + c[0], p[1] + c[1], p[2] + c[2]])
+            .collect()
+    }
+
+    #[test]
+    fn convex_parts_make_one_body_that_rests_on_its_parts() {
+        // Two cubes 6 cm apart (a gap the hull would fill), resting side by side.
+        let parts = vec![
+            cube_points(0.02, [-0.05, 0.0, 0.0]),
+            cube_points(0.02, [0.05, 0.0, 0.0]),
+        ];
+        let mut p = Rigid::identity();
+        p.t = Vector3::new(0.0, 0.1, 0.75 + 0.02);
+        let mut obj = cube(0.02, p);
+        obj.shape = Shape::Convexes(parts.clone());
+        let traj = rollout_objects(Some(&TABLE), &[obj], 300, &WorldOptions::default()).unwrap();
+        let drift = (traj[300][0].t - traj[0][0].t).norm();
+        assert!(drift < 1e-3, "drift {drift}");
+        // One part alone is a plain convex body and rests too.
+        let mut one = cube(0.02, p);
+        one.shape = Shape::Convexes(parts[..1].to_vec());
+        let traj = rollout_objects(Some(&TABLE), &[one], 100, &WorldOptions::default()).unwrap();
+        assert!((traj[100][0].t - traj[0][0].t).norm() < 1e-3);
+    }
+
+    #[test]
+    fn empty_or_flat_parts_are_named() {
+        let mut obj = cube(0.02, Rigid::identity());
+        obj.shape = Shape::Convexes(vec![]);
+        let err = rollout_objects(None, &[obj.clone()], 1, &WorldOptions::default()).unwrap_err();
+        assert!(err.to_string().contains("no convex parts"), "{err}");
+        let flat = vec![
+            [0.0, 0.0, 0.0],
+            [0.1, 0.0, 0.0],
+            [0.0, 0.1, 0.0],
+            [0.1, 0.1, 0.0],
+        ];
+        obj.shape = Shape::Convexes(vec![cube_points(0.02, [0.0; 3]), flat]);
+        let err = rollout_objects(None, &[obj], 1, &WorldOptions::default()).unwrap_err();
+        assert!(err.to_string().contains("parts[1]"), "{err}");
+        assert!(err.to_string().contains("no volume"), "{err}");
     }
 
     #[test]
