@@ -147,5 +147,5 @@ def test_objects_at_rest_stay_put_and_dropped_ones_land(ycb_mesh):
     assert np.linalg.norm(traj[-1, 0, :3, 3] - traj[0, 0, :3, 3]) < 1e-3  # at rest: < 1 mm
     z_end = traj[-1, 1, 2, 3]
     assert z_end == pytest.approx(0.75 - low, abs=5e-3)  # the dropped mesh lands on the table
-    dec = scene.simulate_objects(30, decompose=True)
-    assert np.isfinite(dec).all()
+    coarse = scene.simulate_objects(30, sim.CollisionConfig(max_hull_vertices=16))
+    assert np.isfinite(coarse).all()

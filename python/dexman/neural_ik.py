@@ -30,6 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
+from dexman._cache import cache_dir
 from dexman._threads import torch_threads
 from dexman.errors import InvalidInputError
 from dexman.robot import KEYPOINTS, Robot
@@ -38,11 +39,6 @@ __all__ = ["NeuralIK", "NeuralIKConfig", "cache_dir"]
 
 TIPS = slice(0, 5)  # the fingertips among robot.KEYPOINTS
 assert KEYPOINTS[TIPS] == ("thumb_tip", "index_tip", "middle_tip", "ring_tip", "little_tip")
-
-
-def cache_dir() -> Path:
-    """Where trained networks are kept: ``$DEXMAN_CACHE_DIR`` or ``~/.cache/dexman``."""
-    return Path(os.environ.get("DEXMAN_CACHE_DIR", Path.home() / ".cache" / "dexman"))
 
 
 @dataclass(frozen=True)

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import math
 import os
-import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -17,11 +16,13 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from dexman import _artifacts, _core
+from dexman.collision import CollisionConfig, collision_shape, object_args
 from dexman.errors import InvalidInputError
 from dexman.geom import _faces, _float, _floats, _nonneg_int, _positive_int
 from dexman.robot import DEFAULT_ROBOT
 
 __all__ = [
+    "CollisionConfig",
     "PlacementCandidate",
     "Scene",
     "SceneObject",
@@ -97,6 +98,7 @@ def sample_stable_pose(
     *,
     stable_angle: float = 0.75,
     density: float = 500.0,
+    max_hull_vertices: int = CollisionConfig.max_hull_vertices,
 ) -> StablePose:
     """A stable resting pose for an object near ``T_init``, by sampling (DexMan §3.3).
 
@@ -112,12 +114,17 @@ def sample_stable_pose(
 
     Args:
         mesh: the object: ``(V, 3)`` vertices in its frame (metres), a ``(vertices, faces)``
-            pair, or anything with ``.vertices`` (a trimesh). Its convex hull is simulated.
+            pair, or anything with ``.vertices`` (a trimesh). Its convex hull is simulated,
+            simplified to ``max_hull_vertices`` (:func:`dexman.collision.collision_shape`).
         T_init: ``(4, 4)`` original object-to-world pose (world z up).
         table_height: height of the table top, metres.
         density: kg/m³ (mass from the hull volume).
     """
     v = _vertices(mesh)
+    if len(v) > max_hull_vertices:
+        cfg = CollisionConfig(max_hull_vertices=max_hull_vertices, decompose="never")
+        shape = collision_shape(v, None, cfg)
+        v = v if shape.is_plain_hull else shape.parts[0]
     if not 0 <= _float(max_angle, "max_angle") <= math.pi:
         raise InvalidInputError(f"max_angle: must lie in [0, π], got {max_angle}")
     T, stable, deviation, chosen, starts, ends, figures, flags = _core.sample_stable_pose(
@@ -200,14 +207,13 @@ class Scene:
         if len(set(names)) != len(names):
             raise InvalidInputError(f"objects: names must be unique, got {names}")
 
-    def simulate_objects(self, steps: int, *, decompose: bool = False) -> np.ndarray:
+    def simulate_objects(self, steps: int, collision: CollisionConfig | None = None) -> np.ndarray:
         """Object poses ``(steps + 1, O, 4, 4)`` at each control step (1/30 s, 4 substeps) of
         the table and objects left to themselves under gravity (the robot is not simulated
-        here). Shapes are convex hulls, or convex decompositions with ``decompose``."""
+        here). Shapes by ``collision`` (:mod:`dexman.collision`)."""
         t = self.table
         table = [t.height, *t.center, *t.size, t.thickness]
-        objs = [(o.vertices, o.faces, o.pose, float(o.density), bool(decompose))
-                for o in self.objects]  # fmt: skip
+        objs = object_args(self.objects, collision)
         return _core.rollout_objects(table, objs, _nonneg_int(steps, "steps", 10**7))
 
     def save(self, directory: str | os.PathLike) -> None:
@@ -239,64 +245,22 @@ class Scene:
         except KeyError as exc:
             raise InvalidInputError(f"{directory}: not a saved Scene (no {exc})") from exc
 
-    def to_mjcf(self, path: str | os.PathLike, *, gravity_compensation: bool = True) -> Path:
+    def to_mjcf(
+        self,
+        path: str | os.PathLike,
+        *,
+        gravity_compensation: bool = True,
+        collision: CollisionConfig | None = None,
+    ) -> Path:
         """Writes the scene as one MJCF file MuJoCo loads: the robot description inlined
         under a body at ``robot_base``, the table, and each object as a free body with its
-        mesh. Friction: robot hand geoms 4.0 (as described), objects 1.0, table 0.25. With
+        collision shape (one mesh geom per convex part, :mod:`dexman.collision`). Friction:
+        robot hand geoms 4.0 (as described), objects 1.0, table 0.25. With
         ``gravity_compensation`` every robot body gets ``gravcomp="1"``, as
         :class:`SimConfig`'s default cancels gravity on the robot."""
-        from dexman import robot as robot_mod
+        from dexman._scene_mjcf import write_scene_mjcf
 
-        src = robot_mod.load(self.robot).mjcf_path
-        root = ET.parse(src).getroot()
-        root.set("model", "dexman_scene")
-        world = root.find("worldbody")
-        base = ET.Element("body", name="robot_base", pos=_v(self.robot_base[:3, 3]),
-                          quat=_v(_quat(self.robot_base[:3, :3])))  # fmt: skip
-        for child in list(world):
-            world.remove(child)
-            base.append(child)
-        if gravity_compensation:
-            for body in base.iter("body"):
-                body.set("gravcomp", "1")
-        world.append(base)
-        t = self.table
-        world.append(ET.Element(
-            "geom", name="table", type="box",
-            pos=_v([*t.center, t.height - t.thickness / 2]),
-            size=_v([t.size[0] / 2, t.size[1] / 2, t.thickness / 2]),
-            friction=f"{TABLE_FRICTION} 0.005 0.0001", rgba="0.6 0.45 0.3 1",
-        ))  # fmt: skip
-        asset = root.find("asset")
-        if asset is None:
-            asset = ET.Element("asset")
-            root.insert(list(root).index(world), asset)
-        for o in self.objects:
-            asset.append(ET.Element("mesh", name=f"{o.name}_mesh", vertex=_v(o.vertices.ravel()),
-                                    face=" ".join(map(str, o.faces.ravel()))))  # fmt: skip
-            body = ET.SubElement(world, "body", name=o.name, pos=_v(o.pose[:3, 3]),
-                                 quat=_v(_quat(o.pose[:3, :3])))  # fmt: skip
-            ET.SubElement(body, "freejoint", name=f"{o.name}_free")
-            ET.SubElement(body, "geom", type="mesh", mesh=f"{o.name}_mesh",
-                          density=_v([o.density]), friction=f"{OBJECT_FRICTION} 0.005 0.0001",
-                          condim="4")  # fmt: skip
-        out = Path(path)
-        out.parent.mkdir(parents=True, exist_ok=True)
-        ET.ElementTree(root).write(out, encoding="unicode")
-        return out
-
-
-def _v(xs) -> str:
-    return " ".join(f"{float(x) + 0.0:.9g}" for x in xs)
-
-
-def _quat(R: np.ndarray) -> np.ndarray:
-    """(w, x, y, z) of a rotation matrix."""
-    w = math.sqrt(max(0.0, 1 + R[0, 0] + R[1, 1] + R[2, 2])) / 2
-    x = math.copysign(math.sqrt(max(0.0, 1 + R[0, 0] - R[1, 1] - R[2, 2])) / 2, R[2, 1] - R[1, 2])
-    y = math.copysign(math.sqrt(max(0.0, 1 - R[0, 0] + R[1, 1] - R[2, 2])) / 2, R[0, 2] - R[2, 0])
-    z = math.copysign(math.sqrt(max(0.0, 1 - R[0, 0] - R[1, 1] + R[2, 2])) / 2, R[1, 0] - R[0, 1])
-    return np.array([w, x, y, z])
+        return write_scene_mjcf(self, path, gravity_compensation, collision)
 
 
 # --------------------------------------------------------------------------- batched rollouts
@@ -327,8 +291,8 @@ class SimConfig:
     """Standard deviation (m) of a horizontal offset drawn for each object at each reset."""
     object_yaw_noise: float = 0.0
     """Largest rotation (rad) about the vertical drawn for each object at each reset."""
-    decompose: bool = False
-    """Objects as convex decompositions of their meshes (else convex hulls)."""
+    collision: CollisionConfig = field(default_factory=CollisionConfig)
+    """How object meshes become collision shapes (:mod:`dexman.collision`)."""
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.dt) and self.dt > 0):
@@ -430,8 +394,7 @@ class VecEnv:
         contact_sites = [s for h in hands for s in h.keypoint_sites]
         t = scene.table
         c = self.config
-        objs = [(o.vertices, o.faces, o.pose, float(o.density), c.decompose)
-                for o in scene.objects]  # fmt: skip
+        objs = object_args(scene.objects, c.collision)
         self._core = _core.VecEnvCore(
             r._core, scene.robot_base, q0, sites, contact_sites, c.gravity_compensation,
             [t.height, *t.center, *t.size, t.thickness], objs, self.num_envs,
