@@ -189,6 +189,22 @@ def test_resets_to_reference_states_start_where_the_reference_is(data):
         TaskConfig(reference_init=1.5)
 
 
+def test_lookahead_adds_the_reference_that_many_steps_ahead(data):
+    base = TrackingTask(data, num_envs=2, config=TaskConfig())
+    ahead = TrackingTask(data, num_envs=2, config=TaskConfig(lookahead=5))
+    hands, objects = len(data.reference.wrist_poses[0]), data.targets.shape[1]
+    assert ahead.num_obs == base.num_obs + 9 * (hands + objects)
+    ahead.reset()
+    T = len(data.reference)
+    for t, k in ((0, 6), (T - 4, T - 1)):  # next frame + 5, clipped to the last frame
+        ahead.t[:] = t
+        obs = ahead._obs().numpy()[0]
+        want = data.targets[k, 0, :3, 3]
+        assert any(np.allclose(obs[i : i + 3], want, atol=1e-6) for i in range(len(obs) - 2))
+    with pytest.raises(InvalidInputError, match="lookahead"):
+        TaskConfig(lookahead=-1)
+
+
 def test_the_observation_does_not_depend_on_the_hold(data):
     """Evaluation runs without the training hold: a policy must see the same observation at
     the same frame (a phase over the episode ran 33/23 as fast in evaluation)."""

@@ -16,8 +16,9 @@ The VecEnv contract (shapes for ``N`` environments; torch float32 on the CPU):
 Observations (Tab. 6, plus the accumulated residuals, scaled by their bounds): joint
 positions and velocities, the reference's finger joints at the next frame, the current and
 reference wrist poses (position + 6-D rotation per hand), the object's pose and its target at
-the next frame (position + 6-D rotation per object), the reference phase ``t / (T - 1)`` for a
-reference of ``T`` frames (past 1 in the hold).
+the next frame (position + 6-D rotation per object), with ``TaskConfig.lookahead`` the
+reference wrists and object targets that many steps further, the reference phase
+``t / (T - 1)`` for a reference of ``T`` frames (past 1 in the hold).
 
 Actions per hand: ``Δx`` (3), ``Δω`` (3), ``Δθ`` (that hand's finger joints), each scaled and
 **accumulated** over the episode (clipped to ``max_residual_*``). The wrist target is the
@@ -86,9 +87,16 @@ class TaskConfig:
     ``t0`` in ``[0, T - 2]`` instead of frame 0: the robot at the retargeted ``q(t0)`` (at
     rest), the object at its target pose at ``t0`` (perturbed as at frame 0), the residuals
     zero. The first reset and :meth:`TrackingTask.reset` always start at frame 0."""
+    lookahead: int = 0
+    """Control steps ahead of the next frame at which the observation also holds the
+    reference's wrist poses and the object targets (clipped to the last frame); 0: the next
+    frame only. A long reference's motion can turn within a few frames; seeing it ahead lets
+    the policy start a tilt or a lift in time."""
     rewards: R.RewardConfig = field(default_factory=R.RewardConfig)
 
     def __post_init__(self) -> None:
+        if not (isinstance(self.lookahead, int) and 0 <= self.lookahead <= 1000):
+            raise InvalidInputError(f"lookahead: an integer in [0, 1000], got {self.lookahead!r}")
         if not (isinstance(self.reference_init, int | float) and 0 <= self.reference_init <= 1):
             raise InvalidInputError(
                 f"reference_init: a share in [0, 1], got {self.reference_init!r}"
@@ -327,6 +335,7 @@ class TrackingTask:
             _six_d(ob[..., :3, :3]).flatten(1),
             tgt[..., :3, 3].flatten(1),
             _six_d(tgt[..., :3, :3]).flatten(1),
+            *self._ahead(nxt, tt),
             # The reference's phase, not the episode's: evaluation runs without the training
             # hold, and a policy must see the same phase at the same frame in both.
             tt(self.t / (len(ref) - 1))[:, None],
@@ -337,6 +346,16 @@ class TrackingTask:
             tt(self.res_jnt) / c.max_residual_joint,
         ]
         return torch.cat(parts, dim=1)
+
+    def _ahead(self, nxt: np.ndarray, tt) -> list[torch.Tensor]:
+        """The reference wrists and object targets ``lookahead`` steps after ``nxt``."""
+        if self.cfg.lookahead == 0:
+            return []
+        ref, d = self.data.reference, self.data
+        k = np.minimum(nxt + self.cfg.lookahead, len(ref) - 1)
+        w, o = tt(ref.wrist_poses[k]), tt(d.targets[k])
+        return [w[..., :3, 3].flatten(1), _six_d(w[..., :3, :3]).flatten(1),
+                o[..., :3, 3].flatten(1), _six_d(o[..., :3, :3]).flatten(1)]  # fmt: skip
 
     def _reward(self):
         s, ref, d, c = self.state, self.data.reference, self.data, self.cfg.rewards
