@@ -30,10 +30,13 @@ from pathlib import Path
 import torch
 
 from dexman import geom, perception
+from dexman.perception import window
+from dexman.reach import ReachConfig
 from dexman.rl import runs
 from dexman.rl.rewards import RewardConfig
 from dexman.rl.task import TaskConfig
 from dexman.sources import load_demo
+from dexman.stages.scene import place
 from dexman.stages.train import task_data
 
 
@@ -104,9 +107,11 @@ def main() -> None:
     )
     results = []
     for demo in args.demos:
-        name = Path(demo).name
-        track = perception.perceive(load_demo(demo))
-        data = task_data(track)
+        name = Path(demo).stem if Path(demo).is_file() else Path(demo).name
+        # As the pipeline takes a demo: its manipulation window at the control rate, placed
+        # where the arms reach it (a 2 s sample is left as it is by both).
+        track = window.prepare(perception.perceive(load_demo(demo)))
+        data = task_data(track, placed=place(track, reach=ReachConfig()))
         for contact in args.contact:
             base = runs.TrainConfig(num_envs=args.num_envs, updates=args.updates, seed=args.seed)
             rewards = dataclasses.replace(base.task.rewards, contact=contact, **weights)
