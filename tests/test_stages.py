@@ -54,6 +54,9 @@ def test_the_placed_scene_carries_its_correction_and_round_trips(track, tmp_path
     np.testing.assert_array_equal(back.correction, C)
     assert back.scene.robot == placed.scene.robot
     np.testing.assert_array_equal(back.scene.objects[0].pose, placed.scene.objects[0].pose)
+    # The collision shape as simulated is recorded (a synthetic box: its own hull).
+    assert placed.collision["kind"] == "hull" and placed.collision["parts"] == 1
+    assert "convex hull" in placed.collision["note"] and back.collision == placed.collision
     # A scene cached before the placement file (correction.npy beside it) still loads.
     (tmp_path / "scene" / "placement.json").unlink()
     np.save(tmp_path / "scene" / "correction.npy", C)

@@ -17,8 +17,9 @@ def row(res, metrics: dict, episodes: int) -> dict:
     reached, ``success_rate``, ``E_r`` (rad), ``E_t`` (m), ``baseline_success_rate``,
     ``mask_iou``, ``episodes`` (its episodes in the dataset), ``seconds`` (wall),
     ``stage_seconds``, ``error`` (None when it got through), ``note`` (why a demo was
-    skipped) and ``provenance`` (what produced each perceived quantity:
-    :attr:`~dexman.perception.HandObjectTrack.provenance`)."""
+    skipped), ``provenance`` (what produced each perceived quantity:
+    :attr:`~dexman.perception.HandObjectTrack.provenance`) and ``placement`` (the placement
+    for reach and the object's collision shape: :class:`dexman.stages.scene.PlacedScene`)."""
     return {
         "demo": res.demo,
         "source": res.source,
@@ -35,6 +36,7 @@ def row(res, metrics: dict, episodes: int) -> dict:
         "error": res.error,
         "note": res.note,
         "provenance": metrics.get("provenance"),
+        "placement": metrics.get("placement"),
     }
 
 

@@ -140,6 +140,7 @@ def run(
     metrics["mask_iou"] = float(np.mean(ious)) if ious else None
     metrics["episodes"] = len(kept)
     metrics["provenance"] = dict(track.provenance)
+    metrics["placement"] = {"reach": placed.reach, "collision": placed.collision}
     metrics["mask_iou_perception"] = mask_iou(
         track, placed, placed.object_poses(track), np.arange(track.num_frames)
     )

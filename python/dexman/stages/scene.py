@@ -28,6 +28,7 @@ import numpy as np
 from dexman import _artifacts, sim
 from dexman import reach as reach_mod
 from dexman import robot as robot_mod
+from dexman.collision import collision_shape
 from dexman.errors import InvalidInputError
 from dexman.perception.track import HandObjectTrack
 from dexman.reach import ReachConfig
@@ -51,6 +52,10 @@ class PlacedScene:
     ``moved`` (False: ``M = I``), and ``reached_before`` / ``reached_after``, the weighted
     fraction of the used wrists' frames the arms reach as given and as placed
     (:meth:`dexman.reach.DemoReach.score`)."""
+    collision: dict = field(default_factory=dict)
+    """The object's collision shape as simulated (empty for scenes saved before it was
+    recorded): ``kind`` (:attr:`dexman.collision.CollisionShape.kind`), ``parts``,
+    ``vertices`` (over all parts), ``hull_vertices`` (of the mesh's full hull) and ``note``."""
 
     def points(self, p: np.ndarray) -> np.ndarray:
         """Points ``(..., 3)`` of the track's simulator frame in the placed frame."""
@@ -77,6 +82,8 @@ class PlacedScene:
         """Writes ``scene.{json,npz}`` and ``placement.{json,npz}`` into ``directory``."""
         self.scene.save(directory)
         meta = {"reach": self.reach} if self.reach else {}
+        if self.collision:
+            meta["collision"] = self.collision
         _artifacts.save(directory, "placement", meta, {"correction": self.correction})
 
     @classmethod
@@ -88,7 +95,8 @@ class PlacedScene:
         meta, arrays = _artifacts.load(directory, "placement", "PlacedScene")
         if arrays.get("correction", np.zeros(0)).shape != (4, 4):
             raise InvalidInputError(f"{directory}: not a saved PlacedScene (no 4x4 correction)")
-        return cls(scene, arrays["correction"], dict(meta.get("reach", {})))
+        return cls(scene, arrays["correction"], dict(meta.get("reach", {})),
+                   dict(meta.get("collision", {})))  # fmt: skip
 
 
 def place(
@@ -143,7 +151,13 @@ def place(
         demo.refuse(after, where, note, track.source_times)
     obj = sim.SceneObject("object", track.vertices, track.faces, T, density)
     scene = sim.Scene(table, [obj], robot=robot)
-    return PlacedScene(scene, C, info)
+    # Built here (and cached) rather than when training first steps: a decomposition takes
+    # a minute, and the placement records what is simulated.
+    shape = collision_shape(track.vertices, track.faces)
+    collision = {"kind": shape.kind, "parts": len(shape.parts),
+                 "vertices": int(sum(len(p) for p in shape.parts)),
+                 "hull_vertices": shape.hull_vertices, "note": shape.note}  # fmt: skip
+    return PlacedScene(scene, C, info, collision)
 
 
 def _place_for_reach(
