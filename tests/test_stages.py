@@ -147,3 +147,17 @@ def test_the_robot_choice_reaches_every_stage(demo_dir, track, tmp_path, monkeyp
     with pytest.raises(RuntimeError, match="stop here"):
         stages.retarget.run(stages.Context(demo, cfg, tmp_path / "ref"), tall, placed)
     assert seen["robot"] == str(path)
+
+
+def test_an_episode_step_shows_the_recording_frame_at_its_time():
+    from dexman.render import recording_frame
+
+    # A window from 2 s of a 30 Hz recording, resampled to 30 Hz: step 0 is frame 60.
+    times = [2.0 + k / 30 for k in range(10)]
+    assert [recording_frame(k, times, 30.0, 300) for k in (0, 1, 9)] == [60, 61, 69]
+    # A 120 Hz recording's step at 2.5 s is its frame 300; clipped to the recording.
+    assert recording_frame(0, [2.5], 120.0, 1000) == 300
+    assert recording_frame(0, [2.5], 120.0, 100) == 99
+    # Without the times (episodes written before they were recorded): the step itself.
+    assert recording_frame(4, None, 30.0, 300) == 4
+    assert recording_frame(4, times[:2], 30.0, 300) == 4

@@ -3,6 +3,7 @@ demo's camera, beside the demo's own frames (``dexman render``)."""
 
 from __future__ import annotations
 
+import math
 import os
 from pathlib import Path
 
@@ -12,7 +13,7 @@ from dexman import geom
 from dexman import robot as robot_mod
 from dexman.errors import InvalidInputError
 
-__all__ = ["RobotMesh", "default_camera", "render_episode", "shade"]
+__all__ = ["RobotMesh", "default_camera", "recording_frame", "render_episode", "shade"]
 
 ROBOT_RGB = np.array([0.72, 0.74, 0.78])
 TABLE_RGB = np.array([0.55, 0.42, 0.30])
@@ -87,6 +88,17 @@ def shade(depth: np.ndarray, K: np.ndarray) -> np.ndarray:
     return 0.35 + 0.65 * np.abs(np.sum(n * view, axis=-1))
 
 
+def recording_frame(step: int, times, fps: float, frames: int) -> int:
+    """The demo recording's frame (of ``frames``, at ``fps`` Hz) an episode's ``step`` follows:
+    the one at ``times[step]`` seconds (the episode meta's ``source_time``), since a windowed
+    or resampled demo's step ``k`` is not the recording's frame ``k``; ``step`` itself without
+    the times (episodes written before they were recorded). Clipped to the recording."""
+    f = step
+    if times is not None and step < len(times) and math.isfinite(fps) and fps > 0:
+        f = round(float(times[step]) * fps)
+    return min(max(f, 0), frames - 1)
+
+
 def render_episode(
     dataset,
     episode: int,
@@ -123,7 +135,7 @@ def render_episode(
     else:
         K, T_world_cam = default_camera(poses[0, 0, :3, 3])
         H, W = 360, 480
-    frames = None
+    frames = demo = None
     if demo_frames and cam and meta.get("source"):
         from dexman.sources import DemoError, load_demo
 
@@ -132,6 +144,10 @@ def render_episode(
             frames = demo.read_frames()
         except (DemoError, OSError) as exc:
             log(f"the demo's frames are not available ({exc}); drawing the simulation only")
+    times, rate = (
+        meta.get("source_time"),
+        float(getattr(demo, "fps", 0)) if frames is not None else 0.0,
+    )
     T_cam_world = np.linalg.inv(T_world_cam)
     base = np.asarray(meta.get("robot_base")) if meta.get("robot_base") is not None else None
     rm = RobotMesh(robot)
@@ -177,8 +193,8 @@ def render_episode(
             img[obj_front] = (OBJECT_RGB * lam)[obj_front]
             sim_bgr = (img[..., ::-1] * 255).astype(np.uint8)
             if frames is not None:
-                f = int(t if "frame_index" not in ep else ep["frame_index"][t])
-                demo_bgr = cv2.cvtColor(frames[min(f, len(frames) - 1)], cv2.COLOR_RGB2BGR)
+                f = recording_frame(t, times, rate, len(frames))
+                demo_bgr = cv2.cvtColor(frames[f], cv2.COLOR_RGB2BGR)
                 demo_bgr = cv2.resize(demo_bgr, (W, H))
                 contours, _ = cv2.findContours(
                     omask_all.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE

@@ -133,6 +133,9 @@ def run(
     metrics, rollouts = runs.evaluate(trained.path, cfg.rollouts, seed=cfg.seed, record=True)
     kept = [e for e in rollouts if e["meta"]["success"]]
     for e in kept:
+        # The recording's seconds each step follows: a windowed or resampled track's frame k
+        # is not the recording's frame k (dexman render shows the demo's frame at that time).
+        e["meta"]["source_time"] = [round(float(x), 6) for x in track.times[e["frame"]]]
         poses = e["observation.object_pose"][:, 0]
         e["meta"]["mask_iou"] = mask_iou(track, placed, poses, e["frame"])
     ious = [e["meta"]["mask_iou"] for e in kept]
