@@ -205,6 +205,35 @@ def test_lookahead_adds_the_reference_that_many_steps_ahead(data):
         TaskConfig(lookahead=-1)
 
 
+def test_the_termination_curriculum_tightens_the_bounds_with_progress(data):
+    cfg = TaskConfig(curriculum=0.5, curriculum_scale=3.0, object_pos_noise=0.0,
+                     object_yaw_noise=0.0)  # fmt: skip
+    task = TrackingTask(data, num_envs=1, config=cfg)
+    scales = []
+    for done in (0.0, 0.25, 0.5, 0.9):
+        task.set_progress(done)
+        scales.append(task.bound_scale)
+    assert scales == pytest.approx([3.0, 2.0, 1.0, 1.0])
+    # The bounds apply: an object 6 cm off its target ends the episode at the end only.
+    for done_share, ends in ((0.0, False), (1.0, True)):
+        task.reset()
+        task.set_progress(done_share)
+        off = (_shift(0.06) @ data.targets[1])[None]  # 6 cm off the next frame's target
+        task.env.reset([0], q=data.reference.q[:1], object_poses=off)
+        _, _, done, _ = task.step(torch.zeros(1, task.num_actions))
+        assert bool(done[0]) == ends
+    assert TrackingTask(data, num_envs=1).bound_scale == 1.0  # no curriculum: as configured
+    for bad in ({"curriculum": 1.5}, {"curriculum_scale": 0.5}):
+        with pytest.raises(InvalidInputError, match=next(iter(bad))):
+            TaskConfig(**bad)
+
+
+def _shift(dx):
+    T = np.eye(4)
+    T[0, 3] = dx
+    return T
+
+
 def test_the_observation_does_not_depend_on_the_hold(data):
     """Evaluation runs without the training hold: a policy must see the same observation at
     the same frame (a phase over the episode ran 33/23 as fast in evaluation)."""

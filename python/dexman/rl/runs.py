@@ -207,6 +207,7 @@ def train(
             t0 = time.perf_counter()
             for k in task.timers:
                 task.timers[k] = 0.0
+            task.set_progress(ppo.updates / config.updates)
             batch, rew, infos = ppo.rollout()
             t1 = time.perf_counter()
             stats = ppo.update(batch)

@@ -92,9 +92,20 @@ class TaskConfig:
     reference's wrist poses and the object targets (clipped to the last frame); 0: the next
     frame only. A long reference's motion can turn within a few frames; seeing it ahead lets
     the policy start a tilt or a lift in time."""
+    curriculum: float = 0.0
+    """Share of the training's updates over which the termination bounds tighten, linearly,
+    from ``curriculum_scale`` times ``terminate_distance`` and ``terminate_rotation`` to
+    them (0: the bounds from the start). Loose bounds early let a long episode run on past
+    the first slip, so the later frames are seen at all."""
+    curriculum_scale: float = 2.0
+    """The termination bounds' multiple at the curriculum's start."""
     rewards: R.RewardConfig = field(default_factory=R.RewardConfig)
 
     def __post_init__(self) -> None:
+        if not (isinstance(self.curriculum, int | float) and 0 <= self.curriculum <= 1):
+            raise InvalidInputError(f"curriculum: a share in [0, 1], got {self.curriculum!r}")
+        if not (isinstance(self.curriculum_scale, int | float) and self.curriculum_scale >= 1):
+            raise InvalidInputError(f"curriculum_scale: >= 1, got {self.curriculum_scale!r}")
         if not (isinstance(self.lookahead, int) and 0 <= self.lookahead <= 1000):
             raise InvalidInputError(f"lookahead: an integer in [0, 1000], got {self.lookahead!r}")
         if not (isinstance(self.reference_init, int | float) and 0 <= self.reference_init <= 1):
@@ -192,6 +203,8 @@ class TrackingTask:
         self.err_pos = np.zeros(self.num_envs)
         self.err_rot = np.zeros(self.num_envs)
         self.timers = {"sim": 0.0, "ik": 0.0, "reward": 0.0}
+        self.bound_scale = 1.0
+        """The termination bounds' current multiple (:meth:`set_progress`)."""
         self.state = self.env.reset()
         self.start_z = torch.tensor(self.state.object_poses[:, :, 2, 3], dtype=torch.float32)
         self.ref_start_z = torch.tensor(data.targets[0, :, 2, 3], dtype=torch.float32)  # (O,)
@@ -298,8 +311,8 @@ class TrackingTask:
         self.ok &= (pos_err < SUCCESS_POS) & (rot_err < SUCCESS_ROT)
         done = (
             (self.t >= self.max_episode_length)
-            | (pos_err > self.cfg.terminate_distance)
-            | (rot_err > self.cfg.terminate_rotation)
+            | (pos_err > self.cfg.terminate_distance * self.bound_scale)
+            | (rot_err > self.cfg.terminate_rotation * self.bound_scale)
         )
         info = {f"reward/{k}": torch.tensor(v, dtype=torch.float32) for k, v in terms.items()}
         ids = np.flatnonzero(done)
@@ -314,6 +327,16 @@ class TrackingTask:
             info["episode_from_start"] = torch.tensor(self.t_start[ids] == 0)
             self._reset(ids)
         return self._obs(), torch.tensor(rew, dtype=torch.float32), torch.tensor(done), info
+
+    def set_progress(self, done: float) -> None:
+        """Tells the task the share ``done`` in ``[0, 1]`` of the training's updates behind
+        it, which sets the termination bounds of :attr:`TaskConfig.curriculum`. Evaluation
+        never calls it: its bounds are the configured ones."""
+        c = self.cfg
+        if c.curriculum <= 0:
+            return
+        f = min(max(float(done) / c.curriculum, 0.0), 1.0)
+        self.bound_scale = c.curriculum_scale + (1.0 - c.curriculum_scale) * f
 
     # ------------------------------------------------------------------ observations, rewards
 
