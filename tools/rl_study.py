@@ -33,6 +33,7 @@ from dexman import geom, perception
 from dexman.perception import window
 from dexman.reach import ReachConfig
 from dexman.rl import runs
+from dexman.rl.ppo import PPOConfig
 from dexman.rl.rewards import RewardConfig
 from dexman.rl.task import TaskConfig
 from dexman.sources import load_demo
@@ -94,6 +95,13 @@ def main() -> None:
         metavar="KEY=VALUE",
         help="a TaskConfig setting, e.g. reference_init=0.5 (repeatable; named in the run folder)",
     )
+    ap.add_argument(
+        "--ppo",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="a PPOConfig setting, e.g. init_log_std=-1.5 (repeatable; named in the run folder)",
+    )
     ap.add_argument("--out", required=True)
     args = ap.parse_args()
     if args.threads:
@@ -101,9 +109,10 @@ def main() -> None:
         torch.set_num_threads(args.threads)
     weights = settings("--reward", args.reward, RewardConfig())
     task_settings = settings("--task", args.task, TaskConfig())
+    ppo_settings = settings("--ppo", args.ppo, PPOConfig())
     tag = "".join(
         f"-{k}{v:g}" if isinstance(v, float) else f"-{k}{v}"
-        for k, v in (weights | task_settings).items()
+        for k, v in (weights | task_settings | ppo_settings).items()
     )
     results = []
     for demo in args.demos:
@@ -118,7 +127,8 @@ def main() -> None:
             task = dataclasses.replace(base.task, rewards=rewards, **task_settings)
             if args.hold is not None:
                 task = dataclasses.replace(task, hold_steps=args.hold)
-            cfg = dataclasses.replace(base, task=task)
+            ppo = dataclasses.replace(base.ppo, **ppo_settings)
+            cfg = dataclasses.replace(base, task=task, ppo=ppo)
             # A run folder resumes with its own saved config (all but the number of updates), so
             # the seed is in its name, and other envs are refused rather than silently ignored.
             run = Path(args.out) / f"{name}-{contact}{tag}-hold{task.hold_steps}-seed{args.seed}"
@@ -130,7 +140,8 @@ def main() -> None:
             steps = cfg.ppo.horizon * cfg.num_envs
             seconds = sum(steps / r["env_steps_per_s"] for r in log)  # over all sessions
             res = runs.evaluate(run, args.rollouts, seed=args.seed)
-            row = {"demo": name, "contact": contact, "weights": weights, "task": task_settings}
+            row = {"demo": name, "contact": contact, "weights": weights, "task": task_settings,
+                   "ppo": ppo_settings}  # fmt: skip
             row |= {"seed": args.seed, "train_seconds": seconds}
             row |= res
             row["train_success_by_tenth"] = learning_curve(log)
