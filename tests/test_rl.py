@@ -193,7 +193,8 @@ def test_lookahead_adds_the_reference_that_many_steps_ahead(data):
     base = TrackingTask(data, num_envs=2, config=TaskConfig())
     ahead = TrackingTask(data, num_envs=2, config=TaskConfig(lookahead=5))
     hands, objects = len(data.reference.wrist_poses[0]), data.targets.shape[1]
-    assert ahead.num_obs == base.num_obs + 9 * (hands + objects)
+    fingers = len(ahead.finger_all)
+    assert ahead.num_obs == base.num_obs + fingers + 9 * (hands + objects)
     ahead.reset()
     T = len(data.reference)
     for t, k in ((0, 6), (T - 4, T - 1)):  # next frame + 5, clipped to the last frame

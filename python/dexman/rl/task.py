@@ -17,7 +17,7 @@ Observations (Tab. 6, plus the accumulated residuals, scaled by their bounds): j
 positions and velocities, the reference's finger joints at the next frame, the current and
 reference wrist poses (position + 6-D rotation per hand), the object's pose and its target at
 the next frame (position + 6-D rotation per object), with ``TaskConfig.lookahead`` the
-reference wrists and object targets that many steps further, the reference phase
+reference's finger joints, wrists and object targets that many steps further, the reference phase
 ``t / (T - 1)`` for a reference of ``T`` frames (past 1 in the hold).
 
 Actions per hand: ``Δx`` (3), ``Δω`` (3), ``Δθ`` (that hand's finger joints), each scaled and
@@ -89,9 +89,10 @@ class TaskConfig:
     zero. The first reset and :meth:`TrackingTask.reset` always start at frame 0."""
     lookahead: int = 0
     """Control steps ahead of the next frame at which the observation also holds the
-    reference's wrist poses and the object targets (clipped to the last frame); 0: the next
-    frame only. A long reference's motion can turn within a few frames; seeing it ahead lets
-    the policy start a tilt or a lift in time."""
+    reference's finger joints, wrist poses and object targets (clipped to the last frame);
+    0: the next frame only. A long reference's motion can turn within a few frames; seeing it
+    ahead lets the policy start a tilt, a lift or a release in time (accumulated residuals
+    take steps to unwind)."""
     curriculum: float = 0.0
     """Share of the training's updates over which the termination bounds tighten, linearly,
     from ``curriculum_scale`` times ``terminate_distance`` and ``terminate_rotation`` to
@@ -371,13 +372,15 @@ class TrackingTask:
         return torch.cat(parts, dim=1)
 
     def _ahead(self, nxt: np.ndarray, tt) -> list[torch.Tensor]:
-        """The reference wrists and object targets ``lookahead`` steps after ``nxt``."""
+        """The reference's finger joints, wrists and object targets ``lookahead`` steps after
+        ``nxt``."""
         if self.cfg.lookahead == 0:
             return []
         ref, d = self.data.reference, self.data
         k = np.minimum(nxt + self.cfg.lookahead, len(ref) - 1)
         w, o = tt(ref.wrist_poses[k]), tt(d.targets[k])
-        return [w[..., :3, 3].flatten(1), _six_d(w[..., :3, :3]).flatten(1),
+        return [tt(ref.q[k][:, self.finger_all]),
+                w[..., :3, 3].flatten(1), _six_d(w[..., :3, :3]).flatten(1),
                 o[..., :3, 3].flatten(1), _six_d(o[..., :3, :3]).flatten(1)]  # fmt: skip
 
     def _reward(self):
