@@ -11,6 +11,12 @@ is ``dexman.sim.VecEnv.step`` (state read back every control step); MuJoCo's is
 ``mujoco.rollout.rollout`` with one ``MjData`` per thread. A joint target becomes MuJoCo's
 control through the description's actuators (a tendon actuator gets ``Σ coef·target``).
 
+A dense scan: the same motion with the box replaced by an apple of its size as a 30k-vertex
+scan (a 25k-vertex convex hull) and as a 500-vertex mesh, both through the default collision
+shapes (:mod:`dexman.collision`): ``scan_ratio`` is the scan's rate over the mesh's (the goal
+is at least 0.8). ``scan_full_hull_ratio`` is the scan's rate with its full convex hull
+(``max_hull_vertices`` unbounded), the cost the bound removes.
+
     python benchmarks/sim.py --quick --json
 """
 
@@ -38,12 +44,14 @@ BOX_AT = np.array([0.32, -0.15, 0.75 + H])
 PALM_DOWN = np.array([[0, 0, 1], [1, 0, 0], [0, 1, 0]], float)
 
 
-def scenario(robot, steps):
-    """The scene, the start configuration and ``(steps, dof)`` joint targets."""
+def scenario(robot, steps, mesh=None):
+    """The scene, the start configuration and ``(steps, dof)`` joint targets; the object is
+    a box, or ``mesh`` ``(vertices, faces)`` of the box's size."""
     box = trimesh.creation.box(extents=(2 * H,) * 3)
+    v, f = mesh if mesh is not None else (box.vertices, box.faces)
     T = np.eye(4)
     T[:3, 3] = BOX_AT
-    scene = sim.Scene(sim.Table(), [sim.SceneObject("box", box.vertices, box.faces, T)])
+    scene = sim.Scene(sim.Table(), [sim.SceneObject("box", v, f, T)])
     W = np.eye(4)
     W[:3, :3] = PALM_DOWN
     W[:3, 3] = BOX_AT + [0, 0, H] + PALM_DOWN @ [0.0, 0.023, -0.09]
@@ -67,9 +75,9 @@ def rss_mb() -> float:
         return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
 
 
-def ours(scene, robot, q0, actions, n):
+def ours(scene, robot, q0, actions, n, config=None):
     before = rss_mb()
-    env = sim.VecEnv(scene, robot, n, q0=q0)
+    env = sim.VecEnv(scene, robot, n, q0=q0, config=config)
     rss = (rss_mb() - before) / n
     contact = []
 
@@ -196,6 +204,42 @@ def profile(fn) -> dict | None:
     return {k: v / total for k, v in bins.items()} if total > 0 else None
 
 
+def apples():
+    """An apple of the box's size as a scan (about 30k vertices on its curved surface, about
+    25k of them on its convex hull, as a scanned apple's) and as a 482-vertex mesh."""
+    from dexman.sources.synthetic.shapes import apple_mesh
+
+    size = (2 * H,) * 3
+    return apple_mesh(size, resolution=88), apple_mesh(size, resolution=12)
+
+
+def scan_rates(robot, n, steps, repeats) -> dict:
+    """Control steps per second with the apple as a scan (default shapes and full hull) and as
+    a 500-vertex mesh, interleaved."""
+    from dexman.collision import CollisionConfig, collision_shape
+
+    scan, mesh = apples()
+    full = sim.SimConfig(collision=CollisionConfig(max_hull_vertices=100_000, decompose="never"))
+    runs = {}
+    for name, m, cfg in (("scan", scan, None), ("mesh", mesh, None), ("scan_full", scan, full)):
+        scene, q0, actions = scenario(robot, steps, m)
+        runs[name] = ours(scene, robot, q0, actions, n, cfg)[1]
+    best = dict.fromkeys(runs, float("inf"))
+    for _ in range(repeats):
+        for name, fn in runs.items():
+            best[name] = min(best[name], best_of(fn, 1)[0])
+    rate = {k: n * steps / t for k, t in best.items()}
+    return {
+        "scan_vertices": len(scan[0]),
+        "scan_hull_vertices": collision_shape(*scan).hull_vertices,
+        "mesh_vertices": len(mesh[0]),
+        "scan_control_steps_per_s": rate["scan"],
+        "mesh_control_steps_per_s": rate["mesh"],
+        "scan_ratio": rate["scan"] / rate["mesh"],
+        "scan_full_hull_ratio": rate["scan_full"] / rate["mesh"],
+    }
+
+
 def run(quick: bool) -> dict:
     robot = robot_mod.load("g1_shadow")
     n, steps, repeats = (8, 60, 2) if quick else (32, 150, 3)
@@ -227,7 +271,7 @@ def run(quick: bool) -> dict:
         "contact_prediction_m": env.config.contact_prediction,
         "box_lifted_m": float(s.object_poses[:, 0, 2, 3].max() - BOX_AT[2]),
         "profile": profile(ours_run),
-    }
+    } | scan_rates(robot, n, steps, repeats)
 
 
 if __name__ == "__main__":
