@@ -289,6 +289,28 @@ def test_zero_actions_follow_the_reference(data):
     assert task.res_pos[0, 1, 0] == pytest.approx(2 * task.cfg.action_pos)
 
 
+def test_a_hand_the_demo_never_shows_can_be_kept_still(data):
+    seen = data.reference.detected.any(axis=0)
+    assert seen.tolist() == [False, True]  # the fixture's lift: the right hand only
+    task = TrackingTask(data, num_envs=2, config=TaskConfig(unseen_hands="still"))
+    right = task.robot.finger_joints("right")
+    assert task.acting == [1] and task.num_actions == 6 + len(right)
+    task.reset()
+    a = np.ones((2, task.num_actions))
+    for _ in range(3):
+        q = task.joint_targets(a)
+    # The left hand keeps its retargeted motion; the right one moves with the actions.
+    assert (task.res_pos[:, 0] == 0).all() and (task.res_rot[:, 0] == 0).all()
+    assert task.res_pos[0, 1] == pytest.approx([3 * task.cfg.action_pos] * 3)
+    left = task.robot.finger_joints("left")
+    np.testing.assert_allclose(
+        q[:, left], np.broadcast_to(data.reference.q[1][left], q[:, left].shape)
+    )
+    assert (q[:, right] != data.reference.q[1][right]).any()
+    with pytest.raises(InvalidInputError, match="unseen_hands"):
+        TaskConfig(unseen_hands="none")
+
+
 # ------------------------------------------------------------------------------ PPO
 
 

@@ -20,7 +20,9 @@ the next frame (position + 6-D rotation per object), with ``TaskConfig.lookahead
 reference's finger joints, wrists and object targets that many steps further, the reference phase
 ``t / (T - 1)`` for a reference of ``T`` frames (past 1 in the hold).
 
-Actions per hand: ``Δx`` (3), ``Δω`` (3), ``Δθ`` (that hand's finger joints), each scaled and
+Actions per acting hand (:attr:`TrackingTask.acting`: every hand, or with
+``TaskConfig.unseen_hands = "still"`` those the demo shows): ``Δx`` (3) and ``Δω`` (3) per
+hand, then ``Δθ`` (the hands' finger joints, hand after hand), each scaled and
 **accumulated** over the episode (clipped to ``max_residual_*``). The wrist target is the
 reference wrist pose moved by ``Δx`` and turned by ``exp(Δω)``; arm joints follow by the
 robot's IK (batched, warm-started from the current joints); finger targets are the
@@ -93,6 +95,11 @@ class TaskConfig:
     0: the next frame only. A long reference's motion can turn within a few frames; seeing it
     ahead lets the policy start a tilt, a lift or a release in time (accumulated residuals
     take steps to unwind)."""
+    unseen_hands: str = "act"
+    """A hand the demo never shows (no frame detects it): ``"act"``, the policy moves it as
+    any other; ``"still"``, it has no actions and follows its retargeted motion as it is.
+    Residuals accumulate, so a hand no reward term depends on drifts with the policy's noise
+    to its residual bounds."""
     curriculum: float = 0.0
     """Share of the training's updates over which the termination bounds tighten, linearly,
     from ``curriculum_scale`` times ``terminate_distance`` and ``terminate_rotation`` to
@@ -103,6 +110,8 @@ class TaskConfig:
     rewards: R.RewardConfig = field(default_factory=R.RewardConfig)
 
     def __post_init__(self) -> None:
+        if self.unseen_hands not in ("act", "still"):
+            raise InvalidInputError(f"unseen_hands: 'act' or 'still', got {self.unseen_hands!r}")
         if not (isinstance(self.curriculum, int | float) and 0 <= self.curriculum <= 1):
             raise InvalidInputError(f"curriculum: a share in [0, 1], got {self.curriculum!r}")
         if not (isinstance(self.curriculum_scale, int | float) and self.curriculum_scale >= 1):
@@ -191,7 +200,15 @@ class TrackingTask:
         )
         self.base_inv = np.linalg.inv(data.scene.robot_base)
         self.H = len(self.hands)
-        self.num_actions = sum(6 + len(f) for f in self.fingers)
+        seen = np.asarray(ref.detected, bool).any(axis=0)
+        acting = [h for h in range(self.H) if cfg.unseen_hands == "act" or seen[h]]
+        self.acting = acting or list(range(self.H))
+        """The hands with actions, in the action layout's order."""
+        offsets = np.cumsum([0, *(len(f) for f in self.fingers)])
+        self._acting_fingers = np.concatenate(
+            [np.arange(offsets[h], offsets[h + 1]) for h in self.acting]
+        )  # their finger joints' places in ``finger_all``
+        self.num_actions = sum(6 + len(self.fingers[h]) for h in self.acting)
         self.O = len(data.scene.objects)
         self._priors()
         self.t = np.zeros(self.num_envs, np.int64)
@@ -271,15 +288,18 @@ class TrackingTask:
         a = np.clip(actions, -1.0, 1.0)
         nxt = np.minimum(self.t + 1, len(ref) - 1)
         k = 0
-        for h in range(self.H):
+        for h in self.acting:
             self.res_pos[:, h] += c.action_pos * a[:, k : k + 3]
             self.res_rot[:, h] += c.action_rot * a[:, k + 3 : k + 6]
             k += 6
         self.res_pos = np.clip(self.res_pos, -c.max_residual_pos, c.max_residual_pos)
         norm = np.linalg.norm(self.res_rot, axis=-1, keepdims=True)
         self.res_rot *= np.minimum(1.0, c.max_residual_rot / np.maximum(norm, 1e-12))
-        self.res_jnt = np.clip(
-            self.res_jnt + c.action_joint * a[:, k:], -c.max_residual_joint, c.max_residual_joint
+        fa = self._acting_fingers
+        self.res_jnt[:, fa] = np.clip(
+            self.res_jnt[:, fa] + c.action_joint * a[:, k:],
+            -c.max_residual_joint,
+            c.max_residual_joint,
         )
         W = ref.wrist_poses[nxt].copy()  # (N, H, 4, 4)
         W[..., :3, 3] += self.res_pos
