@@ -13,6 +13,7 @@ import torch
 from dexman import cli, geom, perception
 from dexman.errors import InvalidInputError
 from dexman.rl import rewards as R
+from dexman.rl import runs
 from dexman.rl.ppo import PPO, PPOConfig
 from dexman.rl.runs import TrainConfig, evaluate, train
 from dexman.rl.task import TaskConfig, TrackingTask
@@ -132,7 +133,8 @@ def test_the_task_honours_its_contract(data, contact):
     obs = task.reset()
     assert obs.shape == (3, task.num_obs) and obs.dtype == torch.float32
     # The reference's 23 steps, then the hold at its last frame.
-    assert task.num_actions == 2 * 6 + 44 and task.max_episode_length == 23 + cfg.hold_steps
+    # The right hand's (the demo shows no left hand; it follows its retargeted motion).
+    assert task.num_actions == 6 + 22 and task.max_episode_length == 23 + cfg.hold_steps
     total = 0
     for _ in range(task.max_episode_length):
         obs, rew, done, info = task.step(torch.zeros(3, task.num_actions))
@@ -190,7 +192,7 @@ def test_resets_to_reference_states_start_where_the_reference_is(data):
 
 
 def test_lookahead_adds_the_reference_that_many_steps_ahead(data):
-    base = TrackingTask(data, num_envs=2, config=TaskConfig())
+    base = TrackingTask(data, num_envs=2, config=TaskConfig(lookahead=0))
     ahead = TrackingTask(data, num_envs=2, config=TaskConfig(lookahead=5))
     hands, objects = len(data.reference.wrist_poses[0]), data.targets.shape[1]
     fingers = len(ahead.finger_all)
@@ -283,7 +285,7 @@ def test_zero_actions_follow_the_reference(data):
     assert np.abs(q[:, arm] - ref[arm]).max() < 0.05
     # Actions accumulate: the same push twice moves the wrist target twice as far.
     a = np.zeros((2, task.num_actions))
-    a[:, 6] = 1.0  # right hand Δx
+    a[:, 0] = 1.0  # right hand Δx (the only acting hand)
     task.joint_targets(a)
     task.joint_targets(a)
     assert task.res_pos[0, 1, 0] == pytest.approx(2 * task.cfg.action_pos)
@@ -307,6 +309,8 @@ def test_a_hand_the_demo_never_shows_can_be_kept_still(data):
         q[:, left], np.broadcast_to(data.reference.q[1][left], q[:, left].shape)
     )
     assert (q[:, right] != data.reference.q[1][right]).any()
+    every = TrackingTask(data, num_envs=1, config=TaskConfig(unseen_hands="act"))
+    assert every.acting == [0, 1] and every.num_actions == 2 * 6 + 44
     with pytest.raises(InvalidInputError, match="unseen_hands"):
         TaskConfig(unseen_hands="none")
 
@@ -371,8 +375,15 @@ def test_a_run_checkpoints_resumes_and_evaluates(data, tmp_path):
     assert sto["deterministic_success_rate"] == res["success_rate"]
     with pytest.raises(InvalidInputError):
         train(None, tmp_path / "empty", None)
-    # A run trained on an older observation layout is refused, not run on the wrong inputs.
+    # A run saved before the lookahead and unseen_hands settings ran without them, and is
+    # evaluated so (its policy's input and output sizes are those of lookahead 0, every hand).
     saved = json.loads((run / "config.json").read_text())
+    assert saved["task"]["lookahead"] == 10 and saved["task"]["unseen_hands"] == "still"
+    old = dict(saved, task={k: v for k, v in saved["task"].items()
+                            if k not in ("lookahead", "unseen_hands")})  # fmt: skip
+    assert runs._saved_config_from(old).task.lookahead == 0
+    assert runs._saved_config_from(old).task.unseen_hands == "act"
+    # A run trained on an older observation layout is refused, not run on the wrong inputs.
     del saved["observation_layout"]
     (run / "config.json").write_text(json.dumps(saved))
     for again in (lambda: evaluate(run, rollouts=1), lambda: train(None, run, TrainConfig())):

@@ -112,7 +112,19 @@ def _saved_config(run: Path) -> TrainConfig:
     except (OSError, ValueError) as exc:
         raise InvalidInputError(f"{run}: not a training run (config.json: {exc})") from exc
     _check_layout(run, saved)
-    return TrainConfig.from_dict(saved)
+    return _saved_config_from(saved)
+
+
+def _saved_config_from(saved: dict) -> TrainConfig:
+    # Runs saved before these settings existed trained without them: read them as they ran.
+    task = dict(saved.get("task", {}))
+    for key, before in _SETTINGS_BEFORE.items():
+        task.setdefault(key, before)
+    return TrainConfig.from_dict(saved | {"task": task})
+
+
+_SETTINGS_BEFORE = {"lookahead": 0, "unseen_hands": "act"}
+"""Task settings whose defaults changed, with the value a run saved without them ran with."""
 
 
 def _atomic_torch_save(obj, path: Path) -> None:

@@ -89,17 +89,17 @@ class TaskConfig:
     ``t0`` in ``[0, T - 2]`` instead of frame 0: the robot at the retargeted ``q(t0)`` (at
     rest), the object at its target pose at ``t0`` (perturbed as at frame 0), the residuals
     zero. The first reset and :meth:`TrackingTask.reset` always start at frame 0."""
-    lookahead: int = 0
+    lookahead: int = 10
     """Control steps ahead of the next frame at which the observation also holds the
     reference's finger joints, wrist poses and object targets (clipped to the last frame);
     0: the next frame only. A long reference's motion can turn within a few frames; seeing it
     ahead lets the policy start a tilt, a lift or a release in time (accumulated residuals
-    take steps to unwind)."""
-    unseen_hands: str = "act"
+    take steps to unwind; ``docs/rl.md``)."""
+    unseen_hands: str = "still"
     """A hand the demo never shows (no frame detects it): ``"act"``, the policy moves it as
     any other; ``"still"``, it has no actions and follows its retargeted motion as it is.
-    Residuals accumulate, so a hand no reward term depends on drifts with the policy's noise
-    to its residual bounds."""
+    Residuals accumulate, so a hand no reward term holds drifts with the policy's noise to
+    its residual bounds (``docs/rl.md``)."""
     curriculum: float = 0.0
     """Share of the training's updates over which the termination bounds tighten, linearly,
     from ``curriculum_scale`` times ``terminate_distance`` and ``terminate_rotation`` to
