@@ -187,8 +187,14 @@ def hang_and_lift(r, W, q0, mug, decompose):
     return [*z, below(s), s.object_poses[0, 0, 2, 3]]
 
 
+@pytest.fixture
+def mug_cache(tmp_path_factory, monkeypatch):
+    """One cache for the mug's tests, so that CoACD (about a minute) runs once for them."""
+    monkeypatch.setenv("DEXMAN_CACHE_DIR", str(tmp_path_factory.getbasetemp() / "mug-cache"))
+
+
 @pytest.mark.slow
-def test_a_mug_is_decomposed_and_keeps_its_handle_open():
+def test_a_mug_is_decomposed_and_keeps_its_handle_open(mug_cache):
     v, f = mug_mesh()
     s = collision.collision_shape(v, f)
     assert s.kind == "decomposition" and 2 <= len(s.parts) <= 16
@@ -202,7 +208,7 @@ def test_a_mug_is_decomposed_and_keeps_its_handle_open():
 
 
 @pytest.mark.slow
-def test_a_mug_hangs_on_a_finger_through_its_handle_and_is_lifted():
+def test_a_mug_hangs_on_a_finger_through_its_handle_and_is_lifted(mug_cache):
     r, W, q0, mug = hanging_mug_setup()
     wrist_z = W[0, r.hands.index("right"), 2, 3]
     start, hung, lifted, z = hang_and_lift(r, W, q0, mug, "auto")
