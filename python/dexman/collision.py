@@ -167,7 +167,11 @@ def simplify_hull(points, max_vertices: int = 64) -> np.ndarray:
     """
     p, _ = _check_mesh(points, None)
     p = np.unique(p, axis=0)
-    full = _hull(p)
+    return _simplified(p, _hull(p), max_vertices)
+
+
+def _simplified(p: np.ndarray, full, max_vertices: int) -> np.ndarray:
+    """:func:`simplify_hull` of unique points ``p`` whose full hull ``full`` is known."""
     if len(full.vertices) <= max_vertices:
         return p[np.sort(full.vertices)]
     small = _hull(p, f"TA{max(max_vertices - 4, 1)}")
@@ -252,7 +256,7 @@ def _build(v: np.ndarray, f: np.ndarray, cfg: CollisionConfig) -> CollisionShape
     full = _hull(p)
     n_hull, hull_vol = len(full.vertices), float(full.volume)
     n = cfg.max_hull_vertices
-    hull = simplify_hull(p, n)
+    hull = _simplified(p, full, n)  # the full hull once: a scan's takes a fifth of a second
     kind = "hull" if n_hull <= n else "simplified hull"
     note = (f"convex hull, {n_hull} vertices" if kind == "hull"
             else f"convex hull simplified from {n_hull} to {len(hull)} vertices")  # fmt: skip
