@@ -15,12 +15,13 @@ from dexman.errors import InvalidInputError
 from dexman.rl import rewards as R
 from dexman.rl import runs
 from dexman.rl.ppo import PPO, PPOConfig
-from dexman.rl.runs import TrainConfig, evaluate, train
+from dexman.rl.runs import BudgetConfig, TrainConfig, evaluate, train
 from dexman.rl.task import TaskConfig, TrackingTask
 from dexman.sources import MocapDemo, synthetic
 from dexman.stages.train import task_data
 
 TINY_PPO = PPOConfig(hidden=(32, 32), horizon=8, minibatch=32, epochs=2)
+FIXED = BudgetConfig(eval_every=0)  # exactly ``updates``
 
 
 @pytest.fixture(scope="module")
@@ -351,7 +352,7 @@ def test_ppo_learns_a_toy_problem():
 
 
 def test_a_run_checkpoints_resumes_and_evaluates(data, tmp_path):
-    cfg = TrainConfig(num_envs=4, updates=2, ppo=TINY_PPO, checkpoint_every=1)
+    cfg = TrainConfig(num_envs=4, updates=2, ppo=TINY_PPO, checkpoint_every=1, budget=FIXED)
     run = tmp_path / "run"
     train(data, run, cfg, resume=False, log=lambda m: None)
     lines = (run / "log.jsonl").read_text().splitlines()
@@ -389,6 +390,97 @@ def test_a_run_checkpoints_resumes_and_evaluates(data, tmp_path):
     for again in (lambda: evaluate(run, rollouts=1), lambda: train(None, run, TrainConfig())):
         with pytest.raises(InvalidInputError, match="observation layout 1"):
             again()
+
+
+def _schedule(updates=300, **budget):
+    return runs._Schedule(TrainConfig(updates=updates, budget=BudgetConfig(**budget)), None)
+
+
+def _seen(s, update, success, tracked=0.5):
+    s.record({"update": update, "success_rate": success, "tracked": tracked})
+
+
+def test_the_budget_stops_a_learnt_run_gives_up_a_flat_one_and_extends_an_improving_one():
+    s = _schedule()
+    _seen(s, 0, 0.25)
+    _seen(s, 10, 0.9)
+    assert s.decide(10, True) is None  # one evaluation at the bar is not yet two in a row
+    assert s.decide(15, False) is None  # between evaluations nothing is decided
+    _seen(s, 20, 0.95)
+    assert s.decide(20, True) == "learnt"
+    s = _schedule(patience=100)
+    _seen(s, 0, 0.25)
+    for u in range(10, 100, 10):
+        _seen(s, u, 0.25, tracked=0.51)  # within min_delta of the best: not better
+        assert s.decide(u, True) is None
+    _seen(s, 100, 0.0)
+    assert s.decide(100, True) == "not progressing" and s.best["update"] == 0
+    # At the default budget: a best found 20 updates ago goes on, up to half the budget more.
+    s = _schedule(updates=300)
+    _seen(s, 0, 0.0)
+    _seen(s, 280, 0.5)
+    _seen(s, 300, 0.5)
+    assert s.decide(300, True) is None and s.cap == 450
+    _seen(s, 330, 0.5)
+    assert s.decide(330, True) is None
+    _seen(s, 340, 0.5)
+    assert s.decide(340, True) == "budget"  # 60 updates since the best
+    s = _schedule(updates=300, patience=1000)
+    _seen(s, 0, 0.5)  # the start is the best: nothing improves, the budget ends
+    assert s.decide(300, True) == "budget"
+    s = _schedule(updates=300, patience=1000)
+    for u in range(0, 460, 10):
+        _seen(s, u, u / 1000)
+    assert s.decide(440, True) is None and s.decide(450, True) == "budget"  # the cap
+    assert _schedule(eval_every=0).decide(300, False) == "budget"
+    assert _schedule(eval_every=0).cap == 300
+
+
+BAD_BUDGETS = [{"eval_every": -1}, {"eval_rollouts": 0}, {"learnt": 1.5}, {"keep": "worst"},
+               {"extend": 2.0}, {"patience": 1.5}]  # fmt: skip
+
+
+@pytest.mark.parametrize("bad", BAD_BUDGETS)
+def test_bad_budgets_are_refused(bad):
+    with pytest.raises(InvalidInputError, match="budget." + next(iter(bad))):
+        BudgetConfig(**bad)
+
+
+def test_evaluations_change_no_update_and_the_best_policy_is_the_one_evaluated(data, tmp_path):
+    fixed = TrainConfig(num_envs=4, updates=6, ppo=TINY_PPO, budget=FIXED)
+    train(data, tmp_path / "fixed", fixed, resume=False, log=lambda m: None)
+    budget = BudgetConfig(eval_every=2, eval_rollouts=2, learnt=1.0, patience=4)
+    cfg = TrainConfig(num_envs=4, updates=6, ppo=TINY_PPO, budget=budget)
+    train(data, tmp_path / "eval", cfg, resume=False, log=lambda m: None)
+
+    def rows(run):
+        lines = (tmp_path / run / "log.jsonl").read_text().splitlines()
+        drop = ("time/", "eval/", "env_steps_per_s")
+        return [{k: v for k, v in json.loads(x).items() if not k.startswith(drop)} for x in lines]
+
+    a, b = rows("fixed"), rows("eval")
+    assert len(a) == 6 and 2 <= len(b) <= 6
+    assert a[: len(b)] == b  # the same updates, bit for bit, as far as the budget ran
+    summary = json.loads((tmp_path / "eval" / "budget.json").read_text())
+    assert summary["stop"] in ("learnt", "not progressing", "budget")
+    assert [e["update"] for e in summary["evaluations"]] == list(
+        range(0, 2 * len(summary["evaluations"]), 2)
+    )
+    second = json.loads((tmp_path / "eval" / "log.jsonl").read_text().splitlines()[1])
+    assert second["eval/tracked"] > 0  # evaluated after update 2
+    res = evaluate(tmp_path / "eval", rollouts=2)
+    assert res["training"]["stop"] == summary["stop"]
+    assert res["training"]["policy_update"] == summary["best"]["update"]
+    assert res["training"]["updates"] == len(b)
+    # A stopped run is not trained on when resumed, unless by a larger budget after "budget".
+    train(None, tmp_path / "eval", log=lambda m: None)
+    assert rows("eval") == b
+    # The kept policy is the best evaluation's: evaluating on the budget's own starts gives
+    # its success again.
+    data2, tc, _, ppo, _ = runs._policy_task(tmp_path / "eval", 2, 0, 0.005, 0.05)
+    again = runs._episodes(TrackingTask(data2, 2, cfg.seed + 2000, tc), ppo.model, True)
+    assert again["success_rate"] == summary["best"]["success_rate"]
+    assert again["tracked"] == pytest.approx(summary["best"]["tracked"])
 
 
 def test_the_command_line_trains_and_evaluates(data, tmp_path, capsys):

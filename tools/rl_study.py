@@ -102,6 +102,14 @@ def main() -> None:
         metavar="KEY=VALUE",
         help="a PPOConfig setting, e.g. init_log_std=-1.5 (repeatable; named in the run folder)",
     )
+    ap.add_argument(
+        "--budget",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="a BudgetConfig setting, e.g. eval_every=0 for a fixed budget (repeatable; named "
+        "in the run folder)",
+    )
     ap.add_argument("--out", required=True)
     args = ap.parse_args()
     if args.threads:
@@ -110,9 +118,10 @@ def main() -> None:
     weights = settings("--reward", args.reward, RewardConfig())
     task_settings = settings("--task", args.task, TaskConfig())
     ppo_settings = settings("--ppo", args.ppo, PPOConfig())
+    budget_settings = settings("--budget", args.budget, runs.BudgetConfig())
     tag = "".join(
         f"-{k}{v:g}" if isinstance(v, float) else f"-{k}{v}"
-        for k, v in (weights | task_settings | ppo_settings).items()
+        for k, v in (weights | task_settings | ppo_settings | budget_settings).items()
     )
     results = []
     for demo in args.demos:
@@ -128,7 +137,8 @@ def main() -> None:
             if args.hold is not None:
                 task = dataclasses.replace(task, hold_steps=args.hold)
             ppo = dataclasses.replace(base.ppo, **ppo_settings)
-            cfg = dataclasses.replace(base, task=task, ppo=ppo)
+            budget = dataclasses.replace(base.budget, **budget_settings)
+            cfg = dataclasses.replace(base, task=task, ppo=ppo, budget=budget)
             # A run folder resumes with its own saved config (all but the number of updates), so
             # the seed is in its name, and other envs are refused rather than silently ignored.
             run = Path(args.out) / f"{name}-{contact}{tag}-hold{task.hold_steps}-seed{args.seed}"
@@ -138,10 +148,10 @@ def main() -> None:
             runs.train(data, run, cfg, resume=True, log=lambda m: None)
             log = [json.loads(x) for x in (run / "log.jsonl").read_text().splitlines() if x]
             steps = cfg.ppo.horizon * cfg.num_envs
-            seconds = sum(steps / r["env_steps_per_s"] for r in log)  # over all sessions
+            seconds = sum(steps / r["env_steps_per_s"] + r.get("eval/seconds", 0) for r in log)
             res = runs.evaluate(run, args.rollouts, seed=args.seed)
             row = {"demo": name, "contact": contact, "weights": weights, "task": task_settings,
-                   "ppo": ppo_settings}  # fmt: skip
+                   "ppo": ppo_settings, "budget": budget_settings}  # fmt: skip
             row |= {"seed": args.seed, "train_seconds": seconds}
             row |= res
             row["train_success_by_tenth"] = learning_curve(log)

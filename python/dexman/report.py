@@ -15,7 +15,9 @@ __all__ = ["LiveLines", "progress", "row", "summary_table", "write"]
 def row(res, metrics: dict, episodes: int) -> dict:
     """A demo's report row: ``demo``, ``source``, ``digest`` (of its content), ``stage``
     reached, ``success_rate``, ``E_r`` (rad), ``E_t`` (m), ``baseline_success_rate``,
-    ``mask_iou``, ``episodes`` (its episodes in the dataset), ``seconds`` (wall),
+    ``mask_iou``, ``training`` (the updates trained, the kept policy's update and why
+    training stopped: :func:`dexman.rl.runs.evaluate`), ``episodes`` (its episodes in the
+    dataset), ``seconds`` (wall),
     ``stage_seconds``, ``error`` (None when it got through), ``note`` (why a demo was
     skipped), ``provenance`` (what produced each perceived quantity:
     :attr:`~dexman.perception.HandObjectTrack.provenance`) and ``placement`` (the placement
@@ -30,6 +32,7 @@ def row(res, metrics: dict, episodes: int) -> dict:
         "E_t": metrics.get("E_t"),
         "baseline_success_rate": metrics.get("baseline_success_rate"),
         "mask_iou": metrics.get("mask_iou"),
+        "training": metrics.get("training"),
         "episodes": episodes,
         "seconds": res.seconds,
         "stage_seconds": res.times,

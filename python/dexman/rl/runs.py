@@ -1,10 +1,13 @@
 """Training and evaluating a residual policy on a :class:`~dexman.rl.task.TaskData`.
 
 A run directory holds ``config.json``, the task (``reference/``, ``scene/``, ``task.npz``),
-``checkpoint.pt`` (written atomically every ``checkpoint_every`` updates), ``log.jsonl`` (one
-line per update: rewards per term, losses, success rate, env-steps/s, time shares), the same
-scalars as TensorBoard event files in ``tensorboard/`` (``tensorboard --logdir RUN``) and
-``curve.png``, one panel per quantity. Training resumes from the checkpoint when there is one.
+``checkpoint.pt`` (written atomically every ``checkpoint_every`` updates and at the stop; it
+holds the budget's state and its best policy too), ``log.jsonl`` (one line per update: rewards
+per term, losses, success rate, env-steps/s, time shares, ``eval/*`` where the budget
+evaluated), ``budget.json`` (why and where training stopped, every evaluation: see
+:class:`BudgetConfig`), the same scalars as TensorBoard event files in ``tensorboard/``
+(``tensorboard --logdir RUN``) and ``curve.png``, one panel per quantity. Training resumes from
+the checkpoint when there is one.
 """
 
 from __future__ import annotations
@@ -27,12 +30,64 @@ from dexman.rl.ppo import PPO, PPOConfig
 from dexman.rl.rewards import RewardConfig
 from dexman.rl.task import TaskConfig, TaskData, TrackingTask
 
-__all__ = ["PRESETS", "TrainConfig", "evaluate", "load_task", "save_task", "train"]
+__all__ = ["PRESETS", "BudgetConfig", "TrainConfig", "evaluate", "load_task", "save_task", "train"]
+
+
+@dataclass(frozen=True)
+class BudgetConfig:
+    """When training stops, decided between updates from evaluations on fixed starts.
+
+    Every ``eval_every`` updates (and before the first) the policy acts with its mean action
+    from frame 0 in ``eval_rollouts`` worlds whose object starts are drawn once (perturbed as
+    in training, a seed of their own: held out from training's and the final evaluation's).
+    An evaluation scores its success rate and its tracked share (the mean share of the
+    reference's frames before an episode ended; 1 when all succeed); one is *better* than
+    the best so far when its success rate is higher, or equal with a tracked share higher by
+    ``min_delta``. Training stops
+
+    * ``"learnt"``: ``learnt_evaluations`` evaluations in a row reach ``learnt`` success;
+    * ``"not progressing"``: ``patience`` updates without a better evaluation;
+    * ``"budget"``: at :attr:`TrainConfig.updates`, unless the best evaluation is at most
+      ``extend_window`` updates old and not the start's: then it goes on while that holds, up
+      to ``extend`` times ``updates`` more.
+
+    With ``keep = "best"`` the policy that is evaluated afterwards (and curated) is the one of
+    the best evaluation, so a run never ends below the policy it started from (the retargeted
+    replay, as the residuals start near zero); ``"last"``: the last update's. Evaluations
+    never change what an update does: a run stopped at update ``k`` has the same first ``k``
+    updates as one without them. ``eval_every = 0``: no evaluations, exactly ``updates``."""
+
+    eval_every: int = 10
+    eval_rollouts: int = 16
+    learnt: float = 0.9
+    learnt_evaluations: int = 2
+    patience: int = 100
+    min_delta: float = 0.02
+    extend: float = 0.5
+    extend_window: int = 50
+    keep: str = "best"
+
+    def __post_init__(self) -> None:
+        for key in ("eval_every", "patience", "extend_window"):
+            v = getattr(self, key)
+            if not (isinstance(v, int) and not isinstance(v, bool) and v >= 0):
+                raise InvalidInputError(f"budget.{key}: an integer >= 0, got {v!r}")
+        for key in ("eval_rollouts", "learnt_evaluations"):
+            v = getattr(self, key)
+            if not (isinstance(v, int) and not isinstance(v, bool) and v >= 1):
+                raise InvalidInputError(f"budget.{key}: a positive integer, got {v!r}")
+        for key in ("learnt", "min_delta", "extend"):
+            v = getattr(self, key)
+            if not (isinstance(v, int | float) and not isinstance(v, bool) and 0 <= v <= 1):
+                raise InvalidInputError(f"budget.{key}: a share in [0, 1], got {v!r}")
+        if self.keep not in ("best", "last"):
+            raise InvalidInputError(f"budget.keep: 'best' or 'last', got {self.keep!r}")
 
 
 @dataclass(frozen=True)
 class TrainConfig:
-    """Run settings; RL hyper-parameters in ``ppo``, task settings in ``task``."""
+    """Run settings; RL hyper-parameters in ``ppo``, task settings in ``task``, when to stop
+    in ``budget`` (``updates`` is the default budget it stops early in or extends)."""
 
     num_envs: int = 64
     updates: int = 300
@@ -40,12 +95,17 @@ class TrainConfig:
     checkpoint_every: int = 10
     ppo: PPOConfig = field(default_factory=PPOConfig)
     task: TaskConfig = field(default_factory=TaskConfig)
+    budget: BudgetConfig = field(default_factory=BudgetConfig)
 
     def __post_init__(self) -> None:
         if not (isinstance(self.num_envs, int) and 1 <= self.num_envs <= 100_000):
             raise InvalidInputError(f"num_envs: an integer in [1, 100000], got {self.num_envs!r}")
         if not (isinstance(self.updates, int) and self.updates >= 1):
             raise InvalidInputError(f"updates: a positive integer, got {self.updates!r}")
+        if not (isinstance(self.checkpoint_every, int) and self.checkpoint_every >= 1):
+            raise InvalidInputError(
+                f"checkpoint_every: a positive integer, got {self.checkpoint_every!r}"
+            )
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -60,7 +120,9 @@ class TrainConfig:
             ppo = dict(d.pop("ppo", {}))
             if "hidden" in ppo:
                 ppo["hidden"] = tuple(ppo["hidden"])
-            return cls(ppo=PPOConfig(**ppo), task=TaskConfig(rewards=rewards, **task), **d)
+            budget = BudgetConfig(**d.pop("budget", {}))
+            return cls(ppo=PPOConfig(**ppo), task=TaskConfig(rewards=rewards, **task),
+                       budget=budget, **d)  # fmt: skip
         except TypeError as exc:
             raise InvalidInputError(f"config: {exc}") from exc
 
@@ -120,7 +182,8 @@ def _saved_config_from(saved: dict) -> TrainConfig:
     task = dict(saved.get("task", {}))
     for key, before in _SETTINGS_BEFORE.items():
         task.setdefault(key, before)
-    return TrainConfig.from_dict(saved | {"task": task})
+    budget = saved.get("budget", {"eval_every": 0})  # before the budget: a fixed one
+    return TrainConfig.from_dict(saved | {"task": task, "budget": budget})
 
 
 _SETTINGS_BEFORE = {"lookahead": 0, "unseen_hands": "act"}
@@ -178,6 +241,82 @@ def _tensorboard(run: Path):
     return SummaryWriter(log_dir=str(run / "tensorboard"))
 
 
+class _Schedule:
+    """The state of a run's :class:`BudgetConfig`: its evaluations, the best one and its
+    policy, the learnt streak and the reason it stopped; kept in the checkpoint."""
+
+    def __init__(self, config: TrainConfig, data: TaskData, state: dict | None = None) -> None:
+        self.config, self.data = config, data
+        state = state or {}
+        self.evaluations: list[dict] = list(state.get("evaluations", []))
+        self.best: dict | None = state.get("best")
+        self.best_model: dict | None = state.get("best_model")
+        self.streak: int = int(state.get("streak", 0))
+        self.stop: str | None = state.get("stop")
+
+    def state(self) -> dict:
+        keys = ("evaluations", "best", "best_model", "streak", "stop")
+        return {k: getattr(self, k) for k in keys}
+
+    def summary(self) -> dict:
+        """What ``budget.json`` and the evaluation report: the stop, the best evaluation, all
+        of them (no policy)."""
+        return {"stop": self.stop, "best": self.best, "evaluations": self.evaluations}
+
+    @property
+    def cap(self) -> int:
+        """The most updates the run may reach."""
+        b = self.config.budget
+        return self.config.updates + (round(b.extend * self.config.updates) if b.eval_every else 0)
+
+    def due(self, updates: int) -> bool:
+        every = self.config.budget.eval_every
+        return every > 0 and (updates % every == 0 or updates in (self.config.updates, self.cap))
+
+    def evaluate(self, ppo: PPO) -> dict:
+        """Evaluates the policy on the budget's fixed starts and keeps it if it is the best."""
+        b, c = self.config.budget, self.config
+        # A fresh task each time: its worlds' k-th reset perturbations repeat, so every
+        # evaluation starts from the same object poses.
+        task = TrackingTask(self.data, b.eval_rollouts, c.seed + 2000,
+                            dataclasses.replace(c.task, hold_steps=0))  # fmt: skip
+        m = _episodes(task, ppo.model, deterministic=True)
+        row = {"update": ppo.updates} | {k: m[k] for k in ("success_rate", "tracked", "E_t", "E_r")}
+        if self.record(row):
+            self.best_model = {k: v.clone() for k, v in ppo.model.state_dict().items()}
+        return row
+
+    def record(self, row: dict) -> bool:
+        """Adds an evaluation (``update``, ``success_rate``, ``tracked``); True when it is the
+        new best."""
+        b, best = self.config.budget, self.best
+        self.evaluations.append(row)
+        self.streak = self.streak + 1 if row["success_rate"] >= b.learnt else 0
+        if (best is None or row["success_rate"] > best["success_rate"]
+                or (row["success_rate"] == best["success_rate"]
+                    and row["tracked"] >= best["tracked"] + b.min_delta)):  # fmt: skip
+            self.best = row
+            return True
+        return False
+
+    def decide(self, updates: int, evaluated: bool) -> str | None:
+        """The reason to stop after ``updates`` updates, or None to go on."""
+        b = self.config.budget
+        if not b.eval_every:
+            return "budget" if updates >= self.config.updates else None
+        if not evaluated:
+            return None
+        if self.streak >= b.learnt_evaluations:
+            return "learnt"
+        since = updates - self.best["update"]
+        if since >= b.patience:
+            return "not progressing"
+        improving = since <= b.extend_window and self.best["update"] > 0
+        if updates >= self.config.updates and (updates >= self.cap or not improving):
+            return "budget"
+        return None
+
+
 def train(
     data: TaskData | None,
     run_dir: str | os.PathLike,
@@ -187,18 +326,23 @@ def train(
     log=print,
     progress=None,
 ) -> dict:
-    """Trains (or resumes) a residual policy; returns the last log line.
+    """Trains (or resumes) a residual policy until its :class:`BudgetConfig` stops it; returns
+    the last log line. The stop, the best evaluation and every evaluation go to
+    ``budget.json``.
 
     ``data`` may be ``None`` to resume a run from its own saved task. ``progress(done,
-    total)``, when given, is called after every PPO update.
+    total)``, when given, is called after every PPO update (``total``: the updates the run
+    may reach by then).
     """
     run = Path(run_dir)
     run.mkdir(parents=True, exist_ok=True)
     ckpt = run / "checkpoint.pt"
+    state = None
     if resume and ckpt.exists():
         kept = _saved_config(run)
         config = kept if config is None else dataclasses.replace(kept, updates=config.updates)
         data = load_task(run)
+        state = torch.load(ckpt, weights_only=False)
     elif data is None:
         raise InvalidInputError(f"{run}: nothing to resume and no task given")
     else:
@@ -207,15 +351,30 @@ def train(
         marked = config.to_dict() | {"observation_layout": OBSERVATION_LAYOUT}
         (run / "config.json").write_text(json.dumps(marked, indent=2))
         (run / "log.jsonl").unlink(missing_ok=True)
+        (run / "budget.json").unlink(missing_ok=True)
     task = TrackingTask(data, config.num_envs, config.seed, config.task)
     ppo = PPO(task, config.ppo, config.seed)
-    if resume and ckpt.exists():
-        ppo.load_state_dict(torch.load(ckpt, weights_only=False))
+    schedule = _Schedule(config, data, state.get("budget") if state else None)
+    if state is not None:
+        ppo.load_state_dict(state)
         log(f"resumed at update {ppo.updates}")
+        if schedule.stop == "budget" and ppo.updates < config.updates:
+            schedule.stop = None  # resumed with a larger budget than the one it stopped at
+    if schedule.stop is None and ppo.updates >= schedule.cap:
+        schedule.stop = "budget"
+    if schedule.stop is None and schedule.due(ppo.updates) and not schedule.evaluations:
+        schedule.evaluate(ppo)  # the start: the retargeted replay, near enough
     last: dict = {}
     board = _tensorboard(run)
+
+    def save() -> None:
+        _atomic_torch_save(ppo.state_dict() | {"budget": schedule.state()}, ckpt)
+        _curve(run / "log.jsonl", run / "curve.png")
+        atomic_write(run / "budget.json",
+                     lambda p: p.write_text(json.dumps(schedule.summary(), indent=2)))  # fmt: skip
+
     with open(run / "log.jsonl", "a") as fh:
-        while ppo.updates < config.updates:
+        while schedule.stop is None:
             t0 = time.perf_counter()
             for k in task.timers:
                 task.timers[k] = 0.0
@@ -243,6 +402,13 @@ def train(
             line |= {f"time/{k}": v / total for k, v in task.timers.items()}
             line["time/policy"] = (t2 - t1 + (t1 - t0 - sum(task.timers.values()))) / total
             line |= stats
+            evaluated = schedule.due(ppo.updates)
+            if evaluated:
+                t3 = time.perf_counter()
+                row = schedule.evaluate(ppo)
+                line |= {f"eval/{k}": v for k, v in row.items() if k != "update"}
+                line["eval/seconds"] = time.perf_counter() - t3
+            schedule.stop = schedule.decide(ppo.updates, evaluated)
             fh.write(json.dumps(line) + "\n")
             fh.flush()
             if board is not None:
@@ -250,16 +416,19 @@ def train(
                     if key not in ("update", "env_steps") and isinstance(value, int | float):
                         board.add_scalar(key, value, line["env_steps"])
             last = line
-            if ppo.updates % config.checkpoint_every == 0 or ppo.updates == config.updates:
-                _atomic_torch_save(ppo.state_dict(), ckpt)
-                _curve(run / "log.jsonl", run / "curve.png")
+            if ppo.updates % config.checkpoint_every == 0 or schedule.stop is not None:
+                save()
             if progress is not None:
-                progress(ppo.updates, config.updates)
+                progress(ppo.updates, config.updates if ppo.updates < config.updates
+                         else schedule.cap)  # fmt: skip
             sr = "-" if line["success_rate"] is None else f"{line['success_rate']:.2f}"
+            ev = f", eval {line['eval/success_rate']:.2f}" if evaluated else ""
             log(
                 f"update {ppo.updates}/{config.updates}: reward {line['reward/total']:.3f}, "
-                f"success {sr}, {line['env_steps_per_s']:.0f} steps/s"
+                f"success {sr}{ev}, {line['env_steps_per_s']:.0f} steps/s"
             )
+    if schedule.stop is not None and last:
+        log(f"stopped at update {ppo.updates}: {schedule.stop}")
     if board is not None:
         board.close()
     return last
@@ -313,6 +482,7 @@ def _episodes(task: TrackingTask, policy, deterministic: bool, record: bool = Fa
     ok = success
     metrics = {
         "success_rate": float(ok.mean()),
+        "tracked": float(length.mean() / T),
         "E_r": float(rot[ok].mean()) if ok.any() else None,
         "E_t": float(pos[ok].mean()) if ok.any() else None,
         "rollouts": int(N),
@@ -340,8 +510,17 @@ def _policy_task(run: Path, rollouts: int, seed: int, pos_noise: float, yaw_nois
     ckpt = run / "checkpoint.pt"
     if not ckpt.exists():
         raise InvalidInputError(f"{run}: no checkpoint.pt to evaluate")
-    ppo.load_state_dict(torch.load(ckpt, weights_only=False))
-    return data, tc, task, ppo
+    state = torch.load(ckpt, weights_only=False)
+    ppo.load_state_dict(state)
+    budget = state.get("budget") or {}
+    policy_update = ppo.updates
+    if config.budget.keep == "best" and budget.get("best_model") is not None:
+        ppo.model.load_state_dict(budget["best_model"])
+        policy_update = budget["best"]["update"]
+    training = {"updates": ppo.updates, "policy_update": policy_update,
+                "stop": budget.get("stop"), "best": budget.get("best"),
+                "evaluations": len(budget.get("evaluations", []))}  # fmt: skip
+    return data, tc, task, ppo, training
 
 
 def evaluate(
@@ -359,7 +538,11 @@ def evaluate(
     retargeted motion replayed with no policy. The policy acts with its mean action, or with
     ``stochastic`` by sampling from its action distribution; the metrics of the other mode are
     reported too, prefixed ``stochastic_`` or ``deterministic_``. Success as §4.2; ``E_r``
-    (rad) and ``E_t`` (m) are mean errors over the successful rollouts.
+    (rad) and ``E_t`` (m) are mean errors over the successful rollouts; ``tracked`` the mean
+    share of the frames before a rollout ended. The policy is the one the run's budget kept
+    (:attr:`BudgetConfig.keep`); ``training`` says which: ``updates`` trained,
+    ``policy_update`` (the kept policy's), ``stop`` (the reason, None for a run without a
+    budget), ``best`` (its evaluation) and the number of ``evaluations``.
 
     With ``record``, returns ``(metrics, episodes)``: one episode per policy rollout of the
     chosen mode, per-frame arrays ``(L, ...)`` with ``L`` the steps until it ended (``T - 1``
@@ -372,7 +555,7 @@ def evaluate(
     ``success``, ``E_t`` (m), ``E_r`` (rad) of that rollout.
     """
     run = Path(run_dir)
-    data, tc, task, ppo = _policy_task(run, rollouts, seed, pos_noise, yaw_noise)
+    data, tc, task, ppo, training = _policy_task(run, rollouts, seed, pos_noise, yaw_noise)
     torch.manual_seed(seed)
     out = _episodes(task, ppo.model, deterministic=not stochastic, record=record)
     policy, episodes = out if record else (out, None)
@@ -386,6 +569,6 @@ def evaluate(
         | {"mode": "stochastic" if stochastic else "deterministic"}
         | {f"{other}_{k}": v for k, v in alt.items() if k != "rollouts"}
         | {f"baseline_{k}": v for k, v in base.items() if k != "rollouts"}
-        | {"updates": ppo.updates}
+        | {"updates": ppo.updates, "training": training}
     )
     return (metrics, episodes) if record else metrics
