@@ -202,7 +202,7 @@ DAMAGE = {
     "no features": "lacks features",
     "truncated data": "file-001.parquet: unreadable",
     "missing data": "file-001.parquet: missing",
-    "missing episodes file": "2 episodes",
+    "missing episodes file": "episode indices [0, 1], not 0..2",
 }
 
 
@@ -231,3 +231,72 @@ def test_a_sound_dataset_checks_clean(tmp_path, capsys):
     assert len(list((root / "data").rglob("*.parquet"))) > 1  # one append, split by size
     assert datasets.check(root) == []
     assert cli.main(["inspect", "--check", str(root)]) == 0
+
+
+def _three(root):
+    w = datasets.DatasetWriter(root, 30)
+    for s in range(3):
+        w.add_episode(episode(4 + s, s), "t", {"demo": f"d{s}"})
+    return root
+
+
+def test_episodes_are_found_by_their_index_and_a_copied_metadata_file_is_refused(tmp_path):
+    import shutil
+
+    root = _three(tmp_path / "ds")
+    ds = datasets.load(root)
+    for k in range(3):
+        got = ds.episode(k)
+        assert got["meta"] == {"demo": f"d{k}"} and (got["episode_index"] == k).all()
+    # One episodes file copied over another: episode 2's metadata is gone, episode 1's twice.
+    eps = root / "meta" / "episodes" / "chunk-000"
+    shutil.copy(eps / "file-001.parquet", eps / "file-002.parquet")
+    with pytest.raises(datasets.DatasetError, match="episode indices"):
+        datasets.load(root)
+    # A data file that does not hold the frames its episode's metadata points at.
+    root = _three(tmp_path / "ds2")
+    data = root / "data" / "chunk-000"
+    shutil.copy(data / "file-000.parquet", data / "file-001.parquet")
+    ds = datasets.load(root)
+    with pytest.raises(datasets.DatasetError, match="episode 1"):
+        ds.episode(1)
+    with pytest.raises(datasets.DatasetError, match="frames"):
+        ds.to_arrow()
+
+
+def test_a_missing_or_stale_stats_file_is_damage(tmp_path):
+    root = _three(tmp_path / "ds")
+    stats = root / "meta" / "stats.json"
+    stats.unlink()
+    assert any("meta/stats.json: missing" in p for p in datasets.check(root))
+    root = _three(tmp_path / "ds2")
+    stats = root / "meta" / "stats.json"
+    d = json.loads(stats.read_text())
+    d["action"]["count"] = [3]
+    stats.write_text(json.dumps(d))
+    assert any("meta/stats.json" in p and "action" in p for p in datasets.check(root))
+    del d["action"]
+    stats.write_text(json.dumps(d))
+    assert any("meta/stats.json" in p and "action" in p for p in datasets.check(root))
+
+
+def test_what_an_interrupted_append_leaves_is_not_damage(tmp_path, monkeypatch, capsys):
+    """One rule: the files the next append removes are reported as such, never as damage."""
+    from dexman import cli
+
+    root = _three(tmp_path / "ds")
+
+    def boom(*a, **k):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(datasets, "_write_json", boom)  # killed before info.json is written
+    with pytest.raises(KeyboardInterrupt):
+        datasets.DatasetWriter(root, 30).add_episode(episode(5, 7), "t")
+    monkeypatch.undo()
+    left = datasets.leftovers(root)
+    assert left and all("file-003" in p for p in left)
+    assert datasets.check(root) == []
+    assert cli.main(["inspect", "--check", str(root)]) == 0
+    assert "the next append removes" in capsys.readouterr().out
+    datasets.DatasetWriter(root, 30).add_episode(episode(5, 7), "t")
+    assert datasets.leftovers(root) == [] and len(datasets.load(root)) == 4

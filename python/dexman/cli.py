@@ -232,6 +232,8 @@ def _inspect(args) -> int:
             for p in problems:
                 print(f"  {p}", file=sys.stderr)
             return 1
+        for rel in datasets.leftovers(args.dataset):
+            print(f"  {rel}: left by an append that did not finish (the next append removes it)")
     ds = datasets.load(args.dataset)
     info = ds.info
     print(

@@ -308,6 +308,9 @@ def curate(
                 f"{out}: the dataset is damaged; nothing was appended "
                 f"(dexman inspect --check {out}):\n  " + "\n  ".join(problems)
             )
+        left = datasets.leftovers(out)
+        if left:
+            log(f"{out}: the next append removes {len(left)} file(s) an interrupted one left")
         writer = datasets.DatasetWriter(out, fps=None)
         committed = writer.keys()
     try:

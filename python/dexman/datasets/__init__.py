@@ -49,7 +49,7 @@ from typing import Any
 import numpy as np
 
 from dexman._artifacts import atomic_write
-from dexman.datasets.check import check
+from dexman.datasets.check import check, leftovers
 from dexman.datasets.layout import (
     CODEBASE_VERSION,
     DATA_PATH,
@@ -81,6 +81,7 @@ __all__ = [
     "SkillDataset",
     "check",
     "check_writable",
+    "leftovers",
     "load",
 ]
 

@@ -10,6 +10,7 @@ from typing import Any
 
 import numpy as np
 
+from dexman.datasets.check import episode_problems
 from dexman.datasets.layout import (
     _numpy,
     _read_data,
@@ -41,26 +42,51 @@ class SkillDataset:
                 for c, f in idx]  # fmt: skip
 
     def to_arrow(self):
-        """All frames as one Arrow table."""
+        """All frames as one Arrow table, in ``index`` order. Raises :class:`DatasetError`
+        unless the data files hold exactly the frames ``0..total_frames-1``."""
         import pyarrow as pa
 
         t = _read_tables(self.data_files())
-        return t.filter(pa.array(np.asarray(t["index"]) < self.info["total_frames"]))
+        n = self.info["total_frames"]
+        t = t.filter(pa.array(np.asarray(t["index"]) < n))
+        index = np.asarray(t["index"])
+        if len(index) != n or not np.array_equal(np.sort(index), np.arange(n)):
+            raise DatasetError(
+                f"{self.root}: the data files hold {len(index)} frames "
+                f"({len(np.unique(index))} distinct indices), info.json says {n} "
+                "(dexman inspect --check lists the damage)"
+            )
+        if not np.array_equal(index, np.arange(n)):
+            t = t.take(pa.array(np.argsort(index, kind="stable")))
+        return t
+
+    def _entry(self, k: int) -> dict:
+        """Episode ``k``'s metadata row, by its ``episode_index``."""
+        if not (isinstance(k, int | np.integer) and 0 <= k < len(self.episodes)):
+            raise InvalidInputError(f"episode: {k!r} not in [0, {len(self.episodes)})")
+        e = self.episodes[int(k)]
+        if e["episode_index"] != k:  # load() refuses such metadata; a caller may edit it
+            raise DatasetError(f"{self.root}: episode {k}'s metadata row holds episode "
+                               f"{e['episode_index']}")  # fmt: skip
+        return e
 
     def episode(self, k: int) -> dict[str, np.ndarray]:
-        """Episode ``k``'s frames as numpy arrays ``(L, ...)`` by feature, plus ``"meta"``."""
-        if not 0 <= k < len(self.episodes):
-            raise InvalidInputError(f"episode: {k} not in [0, {len(self.episodes)})")
-        e = self.episodes[k]
+        """Episode ``k`` (its ``episode_index``): its frames as numpy arrays ``(L, ...)`` by
+        feature, plus ``"meta"``. Raises :class:`DatasetError` unless its data file holds
+        exactly its frames ``dataset_from_index..dataset_to_index-1`` in order."""
+        e = self._entry(k)
         path = self.root / self.info["data_path"].format(
             chunk_index=e["data/chunk_index"], file_index=e["data/file_index"]
         )
         t = _read_data(path)
         mask = np.asarray(t["episode_index"]) == e["episode_index"]
-        if mask.sum() != e["length"]:
+        lo, L = e["dataset_from_index"], e["length"]
+        if mask.sum() != L or not np.array_equal(np.asarray(t["index"])[mask],
+                                                 np.arange(lo, lo + L)):  # fmt: skip
             raise DatasetError(
-                f"{path}: holds {mask.sum()} frames of episode {k}, its metadata says "
-                f"{e['length']} (dexman inspect --check lists what else is wrong)"
+                f"{path}: does not hold the {L} frames {lo}..{lo + L - 1} of episode {k} "
+                f"({mask.sum()} rows of it) that its metadata says (dexman inspect --check "
+                "lists what else is wrong)"
             )
         out: dict[str, Any] = {
             name: _numpy(t[name], feat["shape"])[mask]
@@ -77,9 +103,7 @@ class SkillDataset:
 
         if key not in _video_keys(self.info):
             raise InvalidInputError(f"key: {key!r} is not one of {_video_keys(self.info)}")
-        if not 0 <= k < len(self.episodes):
-            raise InvalidInputError(f"episode: {k} not in [0, {len(self.episodes)})")
-        e = self.episodes[k]
+        e = self._entry(k)
         rel = self.info["video_path"].format(
             video_key=key,
             chunk_index=e[f"videos/{key}/chunk_index"],
@@ -116,12 +140,19 @@ class SkillDataset:
 def load(path: str | os.PathLike) -> SkillDataset:
     """Opens a dataset folder written by :class:`DatasetWriter` (or any LeRobot v3.0 dataset
     with the same metadata files). Raises :class:`DatasetError` naming the file that is
-    missing or unreadable."""
+    missing or unreadable, or what is wrong with the episodes' metadata
+    (:func:`dexman.datasets.check.episode_problems`): an episode is never returned in the
+    place of another."""
     root = Path(path)
     if not (root / "meta" / "info.json").exists():
         raise DatasetError(f"{root}: not a dataset (no meta/info.json)")
     info = _read_info(root)
     episodes = _read_episodes(root, info)
+    problems = episode_problems(info, episodes)
+    if problems:
+        raise DatasetError(
+            f"{root}: damaged (dexman inspect --check lists it all): " + "; ".join(problems[:3])
+        )
     tasks = [
         r["task"]
         for r in sorted(_read_rows(root / "meta" / "tasks.parquet"), key=lambda r: r["task_index"])
