@@ -187,7 +187,11 @@ def _curate(args) -> int:
 
     cfg = _config(args, curate.PRESETS, curate.CurateConfig)
     cfg = dataclasses.replace(cfg, perception=_estimators(args, cfg.perception))
-    names = () if args.cameras == "none" else tuple(n for n in args.cameras.split(",") if n)
+    names = () if args.cameras == "none" else tuple(n.strip() for n in args.cameras.split(","))
+    if not all(names):
+        raise DexmanError(
+            f"--cameras: view names separated by commas, or none; got {args.cameras!r}"
+        )
     try:
         h, w = (int(v) for v in args.image_size.lower().split("x"))
     except ValueError as exc:
@@ -204,6 +208,7 @@ def _curate(args) -> int:
             resume=args.resume,
             work=args.work,
             cameras=cameras,
+            ray_timeout=args.ray_timeout,
         )
     except KeyboardInterrupt:
         print(
@@ -268,6 +273,22 @@ def _render(args) -> int:
     return 0
 
 
+def _positive(kind):
+    """An argparse type: a number of ``kind`` greater than 0."""
+
+    def parse(text: str):
+        try:
+            v = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+        if not v > 0:
+            raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
+        return v
+
+    parse.__name__ = kind.__name__  # argparse names the type in its errors
+    return parse
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="dexman", description=__doc__.splitlines()[0])
     sub = ap.add_subparsers(dest="command", required=True)
@@ -276,9 +297,11 @@ def main(argv: list[str] | None = None) -> int:
     c.add_argument("--out", required=True, help="the dataset folder (created or appended to)")
     c.add_argument("--config", help="a JSON CurateConfig")
     c.add_argument("--preset", default="default", choices=["default", "demo"])
-    c.add_argument("--workers", type=int, help="demos at once (default: cores / 2)")
+    c.add_argument("--workers", type=_positive(int), help="demos at once (default: cores / 2)")
     c.add_argument("--executor", default="local", choices=["local", "ray"])
     c.add_argument("--address", help="a Ray cluster's address (default: a local Ray)")
+    c.add_argument("--ray-timeout", type=_positive(float), default=60.0,
+                   help="seconds to reach the Ray cluster (or start a local one)")  # fmt: skip
     c.add_argument("--resume", action=argparse.BooleanOptionalAction, default=True)
     c.add_argument("--work", help="the stage cache (default: OUT/.work)")
     c.add_argument(
@@ -311,7 +334,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     s.add_argument("--out", required=True, help="a folder; for a mocap take also a .npz path")
     s.add_argument("--seed", type=int, default=None, help="default: the spec's, else 0")
-    s.add_argument("--frames", type=int, default=None)
+    s.add_argument("--frames", type=_positive(int), default=None)
     s.set_defaults(run=_synth)
     p = sub.add_parser("perceive", help="hand and object tracks of a demo")
     p.add_argument("demo", help="a demo folder, a video file or a mocap .npz")
@@ -324,15 +347,15 @@ def main(argv: list[str] | None = None) -> int:
     t.add_argument("--out", required=True, help="the run folder")
     t.add_argument("--config", help="a JSON TrainConfig")
     t.add_argument("--preset", default="default", choices=["default", "paper"])
-    t.add_argument("--num-envs", type=int)
-    t.add_argument("--updates", type=int)
+    t.add_argument("--num-envs", type=_positive(int))
+    t.add_argument("--updates", type=_positive(int))
     t.add_argument("--seed", type=int)
     t.add_argument("--contact", choices=["dexman", "none", "maniptrans", "dexmachina"])
     t.add_argument("--no-resume", action="store_true")
     t.set_defaults(run=_train)
     e = sub.add_parser("evaluate", help="success rate of a trained run and of the replay")
     e.add_argument("run_dir", metavar="RUN")
-    e.add_argument("--rollouts", type=int, default=10)
+    e.add_argument("--rollouts", type=_positive(int), default=10)
     e.add_argument("--seed", type=int, default=0)
     e.add_argument("--json", action="store_true")
     e.add_argument(

@@ -159,6 +159,10 @@ def demo_key(digest: str, cfg_hash: str) -> str:
     return f"{digest}:{cfg_hash}"
 
 
+MAX_VIEW_PIXELS = 3840 * 2160
+"""The largest camera view, pixels (4K UHD)."""
+
+
 @dataclass(frozen=True)
 class CameraConfig:
     """The camera views rendered into every episode written (:mod:`dexman.cameras`). They do
@@ -177,8 +181,15 @@ class CameraConfig:
         if bad:
             raise InvalidInputError(f"cameras: {bad} not among {list(CAMERAS)}")
         for what, v in (("height", self.height), ("width", self.width)):
-            if not (isinstance(v, int) and v >= 16 and v % 2 == 0):
-                raise InvalidInputError(f"cameras: {what} must be an even integer >= 16, got {v}")
+            if not (isinstance(v, int) and 16 <= v <= 4096 and v % 2 == 0):
+                raise InvalidInputError(
+                    f"cameras: {what} must be an even integer in [16, 4096], got {v}"
+                )
+        if self.height * self.width > MAX_VIEW_PIXELS:
+            raise InvalidInputError(
+                f"cameras: {self.height}x{self.width} views exceed {MAX_VIEW_PIXELS:,} pixels "
+                "(4K UHD): an episode's frames are held in memory while it is encoded"
+            )
 
 
 def episodes_of(res: DemoResult, cfg: CurateConfig, cameras: CameraConfig | None = None):
@@ -269,6 +280,7 @@ def curate(
     resume: bool = True,
     work: str | os.PathLike | None = None,
     cameras: CameraConfig | None = None,
+    ray_timeout: float = 60.0,
     log=print,
 ) -> dict:
     """Curates every demo under ``videos`` into the dataset ``out``; returns the report.
@@ -277,7 +289,8 @@ def curate(
         workers: demos processed at once (default: one per two cores, at least one); each
             gets ``cores // workers`` threads.
         executor: ``"local"`` (a process per demo) or ``"ray"`` (a task per demo;
-            ``address`` of a cluster, else a local Ray).
+            ``address`` of a cluster, else a local Ray; reaching it may take ``ray_timeout``
+            s at most).
         resume: reuse the cached stages and skip demos whose episodes are in the dataset;
             ``False`` recomputes every stage (episodes already written are kept, not doubled).
         work: the stage cache (default ``out/.work``).
@@ -292,6 +305,10 @@ def curate(
     cfg = config or CurateConfig()
     if executor not in ("local", "ray"):
         raise InvalidInputError(f"executor: local or ray, got {executor!r}")
+    if workers is not None and not (isinstance(workers, int) and workers >= 1):
+        raise InvalidInputError(f"workers: a positive integer, got {workers!r}")
+    if not (isinstance(ray_timeout, int | float) and ray_timeout > 0):
+        raise InvalidInputError(f"ray_timeout: positive seconds, got {ray_timeout!r}")
     videos, out = Path(videos), Path(out)
     if not videos.is_dir():
         raise DexmanError(f"{videos}: not a folder")
@@ -368,7 +385,7 @@ def curate(
         if executor == "local":
             run_local(todo, n_workers, threads, emit, finish, live.update)
         else:
-            run_ray(todo, n_workers, threads, address, emit, finish)
+            run_ray(todo, n_workers, threads, address, emit, finish, ray_timeout)
     except KeyboardInterrupt:
         interrupted = True
     finally:

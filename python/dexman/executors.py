@@ -172,9 +172,56 @@ def run_local(jobs, workers: int, threads: int, emit, finish, progress=None) -> 
             p.join(5)
 
 
-def run_ray(jobs, workers: int, threads: int, address: str | None, emit, finish) -> None:
+def _probe(address: str, timeout: float) -> None:
+    """Raises :class:`DexmanError` unless a TCP connection to the Ray address ``host:port``
+    (or ``ray://host:port``) opens within ``timeout`` s; ``auto`` and ``local`` are Ray's to
+    resolve."""
+    import socket
+
+    if address in ("auto", "local"):
+        return
+    host, sep, port = address.removeprefix("ray://").rpartition(":")
+    if not (sep and host and port.isdigit()):
+        raise DexmanError(f"--address {address!r}: expected HOST:PORT, ray://HOST:PORT or auto")
+    try:
+        socket.create_connection((host, int(port)), timeout=timeout).close()
+    except OSError as exc:
+        raise DexmanError(
+            f"--address {address}: no Ray cluster answers there within {timeout:g} s ({exc})"
+        ) from exc
+
+
+def _init_ray(ray, address: str | None, num_cpus: int, timeout: float) -> None:
+    """``ray.init`` bounded by ``timeout`` s: it waits for a cluster without end otherwise."""
+    import threading
+
+    if address:
+        _probe(address, timeout)
+    kw = {"address": address} if address else {"num_cpus": num_cpus}
+    failed: list[BaseException] = []
+
+    def init() -> None:
+        try:
+            ray.init(log_to_driver=True, include_dashboard=False, **kw)
+        except BaseException as exc:  # handed to the caller's thread
+            failed.append(exc)
+
+    t = threading.Thread(target=init, daemon=True)
+    t.start()
+    t.join(timeout)
+    where = f"--address {address}" if address else "a local Ray"
+    if t.is_alive():
+        what = "no Ray cluster answered" if address else "not started"
+        raise DexmanError(f"{where}: {what} within {timeout:g} s (--ray-timeout)")
+    if failed:
+        raise DexmanError(f"{where}: {type(failed[0]).__name__}: {failed[0]}") from failed[0]
+
+
+def run_ray(jobs, workers: int, threads: int, address: str | None, emit, finish,
+            timeout: float = 60.0) -> None:  # fmt: skip
     """One Ray task per demo; a task that raises or whose worker dies fails only its demo.
-    The work dir must be on a filesystem every node sees."""
+    The work dir must be on a filesystem every node sees. Connecting to the cluster (or
+    starting a local one) that takes longer than ``timeout`` s is an error naming it."""
     try:
         import ray
     except ImportError as exc:
@@ -182,8 +229,7 @@ def run_ray(jobs, workers: int, threads: int, address: str | None, emit, finish)
     from dexman.curate import process_demo
 
     if not ray.is_initialized():
-        kw = {"address": address} if address else {"num_cpus": workers * threads}
-        ray.init(log_to_driver=True, include_dashboard=False, **kw)
+        _init_ray(ray, address, workers * threads, timeout)
     remote = ray.remote(num_cpus=threads, max_retries=0)(process_demo)
     refs = {}
     for j in jobs:
