@@ -8,6 +8,7 @@ import subprocess
 import sys
 import time
 
+import numpy as np
 import pytest
 
 from dexman import cli, curate
@@ -85,3 +86,119 @@ def test_a_ray_address_that_is_not_ray_fails_within_the_timeout(videos, tmp_path
     assert p.returncode == 2, p.stderr[-2000:]
     assert f"--address 127.0.0.1:{port}: no Ray cluster answered within 5 s" in p.stderr
     assert time.monotonic() - t0 < 120
+
+
+# ------------------------------------------------------------------ files of a demo, a dataset
+
+
+@pytest.fixture
+def demo_copy(videos, tmp_path):
+    import shutil
+
+    d = tmp_path / "demo"
+    shutil.copytree(videos / "rest", d)
+    return d
+
+
+@pytest.mark.parametrize("what", ["task.txt", "box.json", "frame", "mask"])
+def test_a_demo_file_that_leaves_the_demo_folder_is_refused(demo_copy, tmp_path, what):
+    from dexman.sources import load_demo
+    from dexman.stages.evaluate import task_text
+
+    outside = tmp_path / "secret.txt"
+    outside.write_text("root:x:0:0\n")
+    if what == "task.txt":
+        (demo_copy / "task.txt").unlink(missing_ok=True)
+        (demo_copy / "task.txt").symlink_to(outside)
+    elif what == "box.json":
+        (demo_copy / "box.json").symlink_to(outside)
+    elif what == "frame":
+        frame = sorted((demo_copy / "frames").iterdir())[3]
+        moved = tmp_path / frame.name
+        frame.rename(moved)
+        frame.symlink_to(moved)
+    else:
+        (demo_copy / "masks").mkdir(exist_ok=True)
+        mask = demo_copy / "masks" / "000000.png"
+        mask.unlink(missing_ok=True)
+        mask.symlink_to(outside)
+    with pytest.raises(DexmanError, match="leaves the demo folder"):
+        demo = load_demo(demo_copy)
+        task_text(demo, None)
+
+
+def test_a_link_inside_the_demo_folder_is_read(demo_copy):
+    from dexman.sources import load_demo
+    from dexman.stages.evaluate import task_text
+
+    (demo_copy / "words.txt").write_text("lift the box gently\n")
+    (demo_copy / "task.txt").unlink(missing_ok=True)
+    (demo_copy / "task.txt").symlink_to("words.txt")
+    assert task_text(load_demo(demo_copy), None) == "lift the box gently"
+
+
+def test_frames_of_mixed_sizes_are_named(demo_copy):
+    import cv2
+
+    from dexman.sources import DemoError, load_demo
+
+    frame = sorted((demo_copy / "frames").iterdir())[5]
+    cv2.imwrite(str(frame), np.zeros((30, 40, 3), np.uint8))
+    demo = load_demo(demo_copy)
+    with pytest.raises(DemoError, match=rf"{frame.name}: .*\(30, 40\).*frame 5"):
+        demo.read_frames()
+
+
+def test_a_mocap_mesh_without_faces_is_refused_at_load(tmp_path):
+    from dexman.sources import DemoError, load_demo
+
+    T = 20
+    hands = np.zeros((T, 2, 21, 3))
+    poses = np.tile(np.eye(4), (T, 1, 1))
+    v = np.random.default_rng(0).normal(size=(8, 3))
+    for faces, says in ((np.zeros((0, 3), np.int64), "faces"),
+                        (np.array([[0, 1, 99]]), "faces index vertices"),
+                        (np.zeros((4, 2), np.int64), "faces")):  # fmt: skip
+        p = tmp_path / "m.npz"
+        np.savez(p, hands=hands, object_vertices=v, object_faces=faces, object_poses=poses)
+        with pytest.raises(DemoError, match=says):
+            load_demo(p)
+
+
+@pytest.mark.parametrize("kind", ["video", "mocap"])
+def test_a_specs_mesh_path_is_found_beside_the_spec(tmp_path, monkeypatch, kind):
+    import json
+
+    import trimesh
+
+    from dexman import cli
+
+    specs = tmp_path / "specs"
+    specs.mkdir()
+    trimesh.creation.box(extents=(0.05, 0.06, 0.08)).export(specs / "thing.obj")
+    spec = {"name": "thing", "object": "thing.obj"}
+    if kind == "mocap":
+        spec |= {"kind": "lift", "size": [0.05, 0.06, 0.08]}
+    else:
+        spec |= {"frames": 20, "image_size": [48, 64], "size": [0.05, 0.06, 0.08]}
+    (specs / "s.json").write_text(json.dumps(spec))
+    elsewhere = tmp_path / "cwd"
+    elsewhere.mkdir()
+    monkeypatch.chdir(elsewhere)
+    assert cli.main(["synth", str(specs / "s.json"), "--out", str(tmp_path / "out")]) == 0
+    # A path beside the working directory but not beside the spec is not taken from there.
+    (specs / "thing.obj").rename(elsewhere / "thing.obj")
+    assert cli.main(["synth", str(specs / "s.json"), "--out", str(tmp_path / "out2")]) == 2
+
+
+def test_render_reads_no_asset_outside_the_dataset(tmp_path):
+    from dexman import datasets, render
+
+    root = tmp_path / "ds"
+    w = datasets.DatasetWriter(root, 30)
+    frames = {"observation.state": np.zeros((3, 4)), "observation.object_pose": np.zeros((3, 7))}
+    w.add_episode(frames, "t", {"object_mesh": "../outside.obj"})
+    (tmp_path / "outside.obj").write_text("v 0 0 0\n")
+    with pytest.raises(DexmanError, match="outside the dataset"):
+        render.render_episode(datasets.load(root), 0, tmp_path / "x.mp4")
+    assert any("outside the dataset" in p for p in datasets.check(root))

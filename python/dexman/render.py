@@ -118,6 +118,11 @@ def render_episode(
     meta = ep["meta"]
     robot = robot_mod.load(dataset.info.get("robot_type", robot_mod.DEFAULT_ROBOT))
     mesh_path = dataset.root / meta["object_mesh"]
+    if not mesh_path.resolve().is_relative_to(dataset.root.resolve()):
+        raise InvalidInputError(
+            f"{meta['object_mesh']}: the episode's object mesh is outside the dataset "
+            f"{dataset.root}; assets are read only from inside it"
+        )
     try:
         obj = trimesh.load(mesh_path, force="mesh", process=False)
     except (OSError, ValueError) as exc:

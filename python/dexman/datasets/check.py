@@ -104,7 +104,9 @@ def check(path: str | os.PathLike, deep: bool = True) -> list[str]:
         if tasks is not None and not set(e["tasks"]) <= tasks:
             problems.append(f"episode {k}: task {e['tasks']} not in meta/tasks.parquet")
         asset = json.loads(e.get("meta") or "{}").get("object_mesh")
-        if asset and not (root / asset).exists():
+        if asset and not (root / asset).resolve().is_relative_to(root.resolve()):
+            problems.append(f"episode {k}: its object mesh {asset} is outside the dataset")
+        elif asset and not (root / asset).exists():
             problems.append(f"episode {k}: its object mesh {asset} is missing")
         by_file.setdefault((e["data/chunk_index"], e["data/file_index"]), []).append(e)
     want = {k for k, f in info["features"].items() if f.get("dtype") != "video"}

@@ -14,7 +14,11 @@ name order), and optionally:
 * ``hands.npz`` — ``keypoints (T, 2, 21, 3)`` camera frame, metres, hands (left, right),
   MediaPipe order, and ``valid (T, 2)``;
 * ``poses.npz`` — ``poses (T, 4, 4)`` object-to-camera;
-* ``body.npz`` — ``hips (T, 2, 3)`` (left, right) and ``pelvis (T, 3)``, camera frame.
+* ``body.npz`` — ``hips (T, 2, 3)`` (left, right) and ``pelvis (T, 3)``, camera frame;
+* ``task.txt`` — the task in words, the episodes' task.
+
+Every file is read from inside the folder: a link that resolves outside it is refused
+(:func:`inside`).
 
 A bare video file is a demo without sidecars. A mocap file is an ``.npz`` with ``hands
 (T, 2, 21, 3)`` in the simulator frame, ``object_vertices (V, 3)``, ``object_faces (F, 3)``,
@@ -38,9 +42,11 @@ __all__ = [
     "Demo",
     "DemoError",
     "MocapDemo",
+    "check_mesh",
     "demo_digest",
     "demo_id",
     "find_demos",
+    "inside",
     "load_demo",
 ]
 
@@ -81,6 +87,11 @@ class Demo:
                 img = cv2.imread(str(self.frame_files[i]), cv2.IMREAD_COLOR)
                 if img is None:
                     raise DemoError(f"{self.frame_files[i]}: unreadable image (frame {i})")
+                if img.shape[:2] != (self.height, self.width):
+                    raise DemoError(
+                        f"{self.frame_files[i]}: the image is {img.shape[:2]}, frame 0 is "
+                        f"{(self.height, self.width)} (frame {i})"
+                    )
                 yield cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
             return
         cap = cv2.VideoCapture(str(self.video))
@@ -93,6 +104,9 @@ class Demo:
                     raise DemoError(
                         f"{self.video}: the video ends or breaks at frame {i} of {self.num_frames}"
                     )
+                if img.shape[:2] != (self.height, self.width):
+                    raise DemoError(f"{self.video}: frame {i} is {img.shape[:2]}, the video's "
+                                    f"size {(self.height, self.width)}")  # fmt: skip
                 yield cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
         finally:
             cap.release()
@@ -127,7 +141,7 @@ class Demo:
             raise DemoError(f"{meta}: not a chunk list ({exc})") from exc
         out = []
         for c in chunks:
-            files = _images(meta.parent / c["dir"])
+            files = _images(meta.parent / c["dir"], self.path)
             d = _read_depth_pngs(files)
             if len(d) != c["stop"] - c["start"] or c["stop"] > self.num_frames:
                 raise DemoError(
@@ -269,11 +283,24 @@ def _npz(path: Path, key: str):
         raise DemoError(f"{path}: not a readable npz ({exc})") from exc
 
 
-def _images(folder: Path) -> list[Path]:
+def inside(root: Path, path: Path) -> Path:
+    """``path``, unless it resolves (its links followed) outside the folder ``root``: a demo's
+    files are read only from inside its folder. Raises :class:`DemoError` naming both."""
+    target = Path(path).resolve()
+    if not target.is_relative_to(Path(root).resolve()):
+        raise DemoError(f"{path}: leaves the demo folder {root} (it resolves to {target})")
+    return Path(path)
+
+
+def _images(folder: Path, root: Path | None = None) -> list[Path]:
+    """The image files of ``folder``, sorted by name, each inside ``root`` (default: the
+    folder's parent, the demo folder)."""
+    root = folder.parent if root is None else root
+    inside(root, folder)
     files = sorted(p for p in folder.iterdir() if p.suffix.lower() in IMAGE_EXTENSIONS)
     if not files:
         raise DemoError(f"{folder}: no images")
-    return files
+    return [inside(root, f) for f in files]
 
 
 def _read_depth_pngs(files: list[Path]) -> np.ndarray:
@@ -297,10 +324,21 @@ def load_mesh(path: Path) -> tuple[np.ndarray, np.ndarray]:
         mesh = trimesh.load(str(path), force="mesh", process=False)
     except Exception as exc:
         raise DemoError(f"{path}: unreadable mesh ({exc})") from exc
-    v, f = np.asarray(mesh.vertices, np.float64), np.asarray(mesh.faces, np.int64)
-    if len(v) < 4 or len(f) == 0 or not np.isfinite(v).all():
-        raise DemoError(f"{path}: the mesh needs 4+ finite vertices and faces")
-    return v, f
+    return check_mesh(mesh.vertices, mesh.faces, path)
+
+
+def check_mesh(vertices, faces, where) -> tuple[np.ndarray, np.ndarray]:
+    """``vertices (V, 3)`` float64 and ``faces (F, 3)`` int64 of a demo's object mesh, or a
+    :class:`DemoError` naming ``where``: 4+ finite vertices, 1+ triangles indexing them."""
+    v, f = np.asarray(vertices, np.float64), np.asarray(faces)
+    if v.ndim != 2 or v.shape[1] != 3 or len(v) < 4 or not np.isfinite(v).all():
+        raise DemoError(f"{where}: the mesh needs 4+ finite vertices (V, 3), got {v.shape}")
+    if f.ndim != 2 or f.shape[1] != 3 or len(f) == 0 or f.dtype.kind not in "iu":
+        raise DemoError(f"{where}: the mesh needs 1+ integer triangle faces (F, 3), got "
+                        f"{f.shape} {f.dtype}")  # fmt: skip
+    if f.min() < 0 or f.max() >= len(v):
+        raise DemoError(f"{where}: the mesh's faces index vertices outside 0..{len(v) - 1}")
+    return v, f.astype(np.int64)
 
 
 def _video_info(path: Path) -> tuple[int, int, int, float]:
@@ -370,7 +408,7 @@ def load_demo(path: str | Path) -> Demo | MocapDemo:
     videos = sorted(q for q in p.iterdir() if q.suffix.lower() in VIDEO_EXTENSIONS)
     frames_dir = p / "frames"
     if frames_dir.is_dir():
-        files = _images(frames_dir)
+        files = _images(frames_dir, p)
         import cv2
 
         first = cv2.imread(str(files[0]))
@@ -380,12 +418,12 @@ def load_demo(path: str | Path) -> Demo | MocapDemo:
     elif videos:
         if len(videos) > 1:
             raise DemoError(f"{p}: several videos {[v.name for v in videos]}; one per demo")
-        files, video = [], videos[0]
+        files, video = [], inside(p, videos[0])
         n, h, w, fps = _video_info(video)
     else:
         raise DemoError(f"{p}: no video file and no frames/ folder")
     intr = p / "intrinsics.json"
-    K, given, fps_json = _intrinsics(intr if intr.exists() else None, h, w)
+    K, given, fps_json = _intrinsics(inside(p, intr) if intr.exists() else None, h, w)
     fps = float(fps_json or fps)
     sidecars: dict[str, Path] = {}
     for name in ("hands.npz", "poses.npz", "body.npz", "depth.npz", "box.json"):
@@ -401,6 +439,11 @@ def load_demo(path: str | Path) -> Demo | MocapDemo:
     )
     if meshes:
         sidecars["mesh"] = meshes[0]
+    if (p / "task.txt").exists():
+        sidecars["task.txt"] = p / "task.txt"
+    for q in sidecars.values():  # a folder's own entries too; depth chunks' where read
+        for f in [inside(p, q), *(q.iterdir() if q.is_dir() else ())]:
+            inside(p, f)
     return Demo(p, p.name, video, files, n, h, w, fps, K, given, sidecars)
 
 
@@ -426,7 +469,7 @@ def _load_mocap(p: Path) -> MocapDemo:
     if not fps > 0:
         raise InvalidInputError(f"{p}: fps must be positive, got {fps}")
     th = float(z["table_height"]) if "table_height" in z else None
-    v, f = np.asarray(z["object_vertices"], np.float64), np.asarray(z["object_faces"], np.int64)
+    v, f = check_mesh(z["object_vertices"], z["object_faces"], p)
     task = str(z["task"]).strip() if "task" in z and np.ndim(z["task"]) == 0 else ""
     return MocapDemo(p, p.stem, hands, v, f, poses, fps, th, task or None)
 

@@ -7,7 +7,6 @@ from __future__ import annotations
 import dataclasses
 import os
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 
@@ -75,10 +74,11 @@ class Evaluation:
 def task_text(demo, track: HandObjectTrack) -> str:
     """The episode's task string: ``task.txt`` of the demo (or a mocap file's ``task``) when
     there is one, else what the track shows (which hands, which object)."""
-    src = Path(demo.path)
-    f = (src if src.is_dir() else src.parent) / "task.txt"
-    if src.is_dir() and f.exists():
-        text = f.read_text().strip()
+    f = getattr(demo, "sidecars", {}).get("task.txt")
+    if f is not None:
+        from dexman.sources import inside
+
+        text = inside(demo.path, f).read_text().strip()
         if text:
             return text
     if getattr(demo, "task", None):

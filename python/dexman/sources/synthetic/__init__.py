@@ -171,7 +171,12 @@ class SynthSpec:
             data = json.loads(Path(path).read_text())
         except (OSError, ValueError) as exc:
             raise InvalidInputError(f"{path}: not a readable JSON spec ({exc})") from exc
+        if not isinstance(data, dict):
+            raise InvalidInputError(f"{path}: a JSON object of spec fields, got {type(data)}")
         data.pop("seed", None)  # the seed a demo was written with (``spec.json``), not a field
+        obj = data.get("object")
+        if isinstance(obj, str) and obj not in ("box", "cylinder"):
+            data["object"] = str(Path(path).parent / obj)  # a relative path: beside the spec
         for k in (
             "size",
             "object_xy",

@@ -216,10 +216,8 @@ class MocapSpec:
         if unknown:
             raise InvalidInputError(f"{path}: unknown spec fields {sorted(unknown)}")
         obj = data.get("object")
-        if isinstance(obj, str) and obj not in shapes.PRIMITIVES and not Path(obj).is_absolute():
-            beside = Path(path).parent / obj
-            if beside.exists():
-                data["object"] = str(beside)
+        if isinstance(obj, str) and obj not in shapes.PRIMITIVES:
+            data["object"] = str(Path(path).parent / obj)  # a relative path: beside the spec
         return cls(**data)
 
 
