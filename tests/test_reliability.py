@@ -202,3 +202,50 @@ def test_render_reads_no_asset_outside_the_dataset(tmp_path):
     with pytest.raises(DexmanError, match="outside the dataset"):
         render.render_episode(datasets.load(root), 0, tmp_path / "x.mp4")
     assert any("outside the dataset" in p for p in datasets.check(root))
+
+
+# ------------------------------------------------------------------ settings
+
+
+@pytest.mark.parametrize("config, says", [
+    ([1, 2], "config: a JSON object of settings, got list"),
+    (None, "config: a JSON object of settings, got null"),
+    ({"place": "no"}, "place: true or false, got str 'no'"),
+    ({"seed": "zero"}, "seed: an integer, got str 'zero'"),
+    ({"seed": True}, "seed: an integer, got bool"),
+    ({"rollouts": 2.5}, "rollouts: an integer"),
+    ({"train": {"task": {"lookahead": "10"}}}, "train.task.lookahead: an integer"),
+    ({"train": {"ppo": {"hidden": [256, "x"]}}}, r"train.ppo.hidden\[1\]: an integer"),
+    ({"train": {"budget": None}}, "train.budget: a JSON object of settings, got null"),
+    ({"train": {"budget": {"eval_every": -1}}}, "budget.eval_every: an integer >= 0"),
+    ({"perception": {"rescale_by_hand": "yes"}}, "rescale_by_hand: true or false or null"),
+    ({"perception": {"scales": 1.0}}, "perception.scales: a list"),
+    ({"train": {"task": {"rewards": {"w_c1": "big"}}}}, "train.task.rewards.w_c1: a number"),
+    ({"trian": {}}, r"unknown setting\(s\) \['trian'\]"),
+])  # fmt: skip
+def test_every_setting_is_checked_where_it_is_read(config, says):
+    from dexman.stages import PipelineConfig
+
+    with pytest.raises(InvalidInputError, match=says):
+        PipelineConfig.from_dict(config)
+
+
+@pytest.mark.parametrize("text", ["[1,2]", "null", '{"place": "no"}', '{"seed": "zero"}'])
+def test_a_bad_config_file_is_named_before_any_work(videos, tmp_path, text, capsys):
+    cfg = tmp_path / "cfg.json"
+    cfg.write_text(text)
+    out = tmp_path / "o"
+    assert cli.main(["curate", "--videos", str(videos), "--out", str(out), "--config",
+                     str(cfg)]) == 2  # fmt: skip
+    err = capsys.readouterr().err
+    assert "config" in err and "Traceback" not in err and not (out / ".work").exists()
+
+
+def test_numbers_from_json_keep_the_config_and_its_hash():
+    from dexman.stages import PipelineConfig
+
+    cfg = PipelineConfig()
+    again = PipelineConfig.from_dict(cfg.to_dict() | {"perception": {"icp_distance": 0.015}})
+    assert again == cfg and again.hash() == cfg.hash()
+    ints = PipelineConfig.from_dict({"train": {"task": {"action_pos": 1}}})
+    assert ints.train.task.action_pos == 1.0 and isinstance(ints.train.task.action_pos, float)

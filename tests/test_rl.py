@@ -3,6 +3,7 @@ a toy problem, and training runs (checkpoint, resume, evaluate, the command line
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 
@@ -494,3 +495,58 @@ def test_the_command_line_trains_and_evaluates(data, tmp_path, capsys):
     out = capsys.readouterr().out
     assert '"success_rate"' in out and "baseline_success_rate" in out
     assert cli.main(["evaluate", str(tmp_path / "nothing")]) == 2
+
+
+class _Killed(Exception):
+    """Stands for a kill: the run's process state is lost, only its files remain."""
+
+
+def _artifacts(run):
+    """What a run leaves, less the wall-clock figures (which differ between any two runs)."""
+    clock = ("time/", "env_steps_per_s", "eval/seconds")
+    log = [{k: v for k, v in json.loads(x).items() if not k.startswith(clock)}
+           for x in (run / "log.jsonl").read_text().splitlines()]  # fmt: skip
+    state = torch.load(run / "checkpoint.pt", weights_only=False)
+    return log, state, json.loads((run / "budget.json").read_text())
+
+
+def _same_tensors(a, b, where=""):
+    if isinstance(a, torch.Tensor):
+        assert torch.equal(a, b), where
+    elif isinstance(a, np.ndarray):
+        np.testing.assert_array_equal(a, b, err_msg=where)
+    elif isinstance(a, dict):
+        assert a.keys() == b.keys(), where
+        for k in a:
+            _same_tensors(a[k], b[k], f"{where}/{k}")
+    elif isinstance(a, list | tuple):
+        assert len(a) == len(b), where
+        for i, (x, y) in enumerate(zip(a, b, strict=True)):
+            _same_tensors(x, y, f"{where}[{i}]")
+    else:
+        assert a == b, where
+
+
+def test_a_run_killed_anywhere_resumes_exactly(data, tmp_path):
+    budget = BudgetConfig(eval_every=2, eval_rollouts=2, learnt_evaluations=100,
+                          patience=1000, extend=0.0)  # fmt: skip
+    ppo = dataclasses.replace(TINY_PPO, horizon=16)  # episodes span updates
+    cfg = TrainConfig(num_envs=4, updates=8, ppo=ppo, checkpoint_every=3, budget=budget)
+    train(data, tmp_path / "whole", cfg, resume=False, log=lambda m: None)
+    whole = _artifacts(tmp_path / "whole")
+    kills = sorted(np.random.default_rng(11).choice(np.arange(1, 8), 3, replace=False))
+    for kill in kills:
+        run = tmp_path / f"killed{kill}"
+
+        def stop(done, total, kill=kill):
+            if done == kill:
+                raise _Killed
+
+        with pytest.raises(_Killed):
+            train(data, run, cfg, resume=False, log=lambda m: None, progress=stop)
+        train(data, run, cfg, resume=True, log=lambda m: None)  # as the train stage does
+        log, state, summary = _artifacts(run)
+        assert log == whole[0], f"killed at {kill}"
+        assert summary == whole[2]
+        _same_tensors(state, whole[1], f"killed at {kill}")
+        assert evaluate(run, rollouts=2) == evaluate(tmp_path / "whole", rollouts=2)

@@ -196,6 +196,56 @@ def test_results_do_not_depend_on_the_thread_count_and_resets_replay_exactly(rob
     np.testing.assert_array_equal(env.reset().object_poses, f1)
 
 
+def _same(a, b):
+    for x, y in zip(a, b, strict=True):
+        np.testing.assert_array_equal(x, y)
+
+
+def test_a_saved_state_is_loaded_bit_for_bit_and_goes_on_as_the_original(robot):
+    config = sim.SimConfig(object_pos_noise=0.01, object_yaw_noise=0.2)
+    rng = np.random.default_rng(3)
+    q0 = robot.neutral()
+    env = sim.VecEnv(box_scene(), robot, num_envs=4, seed=5, q0=q0, config=config)
+    moved = box_scene().objects[0].pose[None, None].copy()
+    moved[..., 0, 3] += 0.02
+    for k in range(30):  # worlds reset at different steps, some at given poses
+        env.step(q0 + rng.uniform(-0.3, 0.3, (4, robot.dof)))
+        if k == 7:
+            env.reset([1, 2])
+        if k == 19:
+            env.reset([2], q=q0[None] + 0.1, object_poses=moved)
+    saved = env.state_dict()
+    other = sim.VecEnv(box_scene(), robot, num_envs=4, seed=5, q0=q0, config=config)
+    _same(other.load_state_dict(saved), env.observe())
+    for k in range(15):  # the same future, resets and their perturbations included
+        a = q0 + rng.uniform(-0.3, 0.3, (4, robot.dof))
+        _same(other.step(a), env.step(a))
+        if k == 4:
+            _same(other.reset([0, 3]), env.reset([0, 3]))
+    # The journal is kept only as far back as the oldest episode's start: world 1's, reset
+    # after the 8th of the first 30 steps.
+    assert len(env._steps) == 30 - 8 + 15
+    with pytest.raises(InvalidInputError, match="saved for 4 worlds"):
+        sim.VecEnv(box_scene(), robot, num_envs=2, seed=5, q0=q0).load_state_dict(saved)
+
+
+def test_stepping_some_worlds_leaves_the_others_and_matches_stepping_all(robot):
+    rng = np.random.default_rng(4)
+    q0 = robot.neutral()
+    a = sim.VecEnv(box_scene(), robot, num_envs=3, q0=q0)
+    b = sim.VecEnv(box_scene(), robot, num_envs=3, q0=q0)
+    targets = q0 + rng.uniform(-0.3, 0.3, (3, robot.dof))
+    before = b.observe()
+    a.step(targets)
+    b._core.step_some([2, 0], targets[[2, 0]])
+    after = b.observe()
+    np.testing.assert_array_equal(after.q[[0, 2]], a.observe().q[[0, 2]])
+    np.testing.assert_array_equal(after.q[1], before.q[1])
+    for bad in ([0, 0], [3]):
+        with pytest.raises(InvalidInputError, match="env_ids"):
+            b._core.step_some(bad, targets[: len(bad)])
+
+
 def test_a_reset_world_is_the_same_as_a_new_one(robot):
     env = sim.VecEnv(box_scene(), robot, num_envs=2)
     a = np.full((2, robot.dof), 0.2)

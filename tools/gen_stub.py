@@ -66,7 +66,7 @@ PARAMS: dict[str, str] = {
         "with_scale align higher_is_better trajectory gravity_compensation".split(), "bool"
     ),
     **dict.fromkeys("path text name".split(), "str"),
-    **dict.fromkeys("sites joints env_ids contact_sites".split(), "list[int]"),
+    **dict.fromkeys("sites joints env_ids contact_sites counts".split(), "list[int]"),
     "table": "list[float] | None",
     "robot": "RobotModel | None",
 }
@@ -130,6 +130,9 @@ RETURNS: dict[str, str] = {
     "VecEnvCore.__init__": "None",
     "VecEnvCore.reset": "None",
     "VecEnvCore.step": "None",
+    "VecEnvCore.step_some": "None",
+    "VecEnvCore.reset_counts": "list[int]",
+    "VecEnvCore.set_reset_counts": "None",
     "VecEnvCore.observe": "tuple[F64, F64, F64, F64, F64, F64]",
 }
 

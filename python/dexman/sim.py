@@ -402,6 +402,14 @@ class VecEnv:
             c.dt, c.substeps, c.solver_iterations, c.pgs_iterations, c.contact_prediction,
         )  # fmt: skip
         self.num_objects = len(scene.objects)
+        # The journal a saved state replays (state_dict): per world, its last reset (the
+        # counter it drew its perturbation with, q, the object poses given) and the first of
+        # the steps since, which are kept as long as a world needs them.
+        self._last_reset: list[tuple[int, np.ndarray, np.ndarray | None]] = [
+            (0, q0.copy(), None) for _ in range(self.num_envs)
+        ]
+        self._steps: list[np.ndarray] = []
+        self._since = np.zeros(self.num_envs, np.int64)
 
     def __repr__(self) -> str:
         return (f"VecEnv(num_envs={self.num_envs}, robot={self.robot.name!r}, "
@@ -433,12 +441,70 @@ class VecEnv:
         poses = None
         if object_poses is not None:
             poses = _floats(object_poses, "object_poses", (len(ids), self.num_objects, 4, 4))
+        counts = self._core.reset_counts()
         self._core.reset(ids, qq, poses)
+        for r, i in enumerate(ids):
+            self._last_reset[i] = (
+                counts[i],
+                qq[r].copy(),
+                None if poses is None else poses[r].copy(),
+            )
+            self._since[i] = len(self._steps)
+        drop = int(self._since.min())
+        if drop:
+            del self._steps[:drop]
+            self._since -= drop
         return self.observe()
 
     def step(self, joint_targets: Any) -> SimState:
         """Sets the PD targets ``(N, dof)`` and advances one control period."""
-        self._core.step(_floats(joint_targets, "joint_targets", (self.num_envs, self.dof)))
+        targets = _floats(joint_targets, "joint_targets", (self.num_envs, self.dof))
+        self._core.step(targets)
+        self._steps.append(np.array(targets, np.float64))
+        return self.observe()
+
+    def state_dict(self) -> dict:
+        """What :meth:`load_state_dict` needs to put a VecEnv of the same scene, robot, size,
+        seed and config in exactly this state: per world its last reset and the PD targets
+        ``(L, dof)`` of the ``L`` steps since (numpy arrays and ints only)."""
+        steps = [self._steps[k:] for k in self._since]
+        return {
+            "num_envs": self.num_envs,
+            "counts": list(self._core.reset_counts()),
+            "resets": [(k, q.copy(), p if p is None else p.copy()) for k, q, p in self._last_reset],
+            "targets": [
+                np.array([row[i] for row in mine]).reshape(len(mine), self.dof)
+                for i, mine in enumerate(steps)
+            ],
+        }
+
+    def load_state_dict(self, state: dict) -> SimState:
+        """Puts every world in the state :meth:`state_dict` saved, bit for bit: it makes
+        each world's last reset again and replays its steps since (each world is stepped on
+        its own, so one replayed alone ends as it did). Returns the state."""
+        n = self.num_envs
+        if state.get("num_envs") != n or len(state["resets"]) != n:
+            raise InvalidInputError(f"state: saved for {state.get('num_envs')} worlds, not {n}")
+        targets = [_floats(t, "targets", (len(t), self.dof)) for t in state["targets"]]
+        for i, (k, q, poses) in enumerate(state["resets"]):
+            self._core.set_reset_counts([i], [int(k)])
+            self._core.reset([i], q[None], None if poses is None else poses[None])
+        longest = max((len(t) for t in targets), default=0)
+        for j in range(longest):
+            ids = [i for i in range(n) if len(targets[i]) > j]
+            self._core.step_some(ids, np.stack([targets[i][j] for i in ids]))
+        self._core.set_reset_counts(list(range(n)), [int(c) for c in state["counts"]])
+        self._last_reset = [(int(k), np.array(q), None if p is None else np.array(p))
+                            for k, q, p in state["resets"]]  # fmt: skip
+        self._steps = []
+        for j in range(longest):  # the journal again, aligned at its end as it was
+            row = np.zeros((n, self.dof))
+            for i in range(n):
+                back = longest - len(targets[i])
+                if j >= back:
+                    row[i] = targets[i][j - back]
+            self._steps.append(row)
+        self._since = np.array([longest - len(t) for t in targets], np.int64)
         return self.observe()
 
     def observe(self) -> SimState:

@@ -277,6 +277,27 @@ impl VecEnvCore {
         py.detach(|| env.step(t)).py_err()
     }
 
+    /// Steps the worlds `env_ids` only, with `joint_targets (len(env_ids), dof)`.
+    fn step_some<'py>(
+        &mut self,
+        py: Python<'py>,
+        env_ids: Vec<usize>,
+        joint_targets: PyReadonlyArray2<'py, f64>,
+    ) -> PyResult<()> {
+        let t = slice(&joint_targets, "joint_targets")?;
+        let env = &mut self.env;
+        py.detach(|| env.step_some(&env_ids, t)).py_err()
+    }
+
+    /// `(N,)` how many times each world has been reset.
+    fn reset_counts(&self) -> Vec<u64> {
+        self.env.reset_counts().to_vec()
+    }
+
+    fn set_reset_counts(&mut self, env_ids: Vec<usize>, counts: Vec<u64>) -> PyResult<()> {
+        self.env.set_reset_counts(&env_ids, &counts).py_err()
+    }
+
     /// `(q (N,dof), qd (N,dof), sites (N,S,4,4), objects (N,O,4,4), object velocities
     /// (N,O,6), contact forces (N,C,O))`.
     #[allow(clippy::type_complexity)]

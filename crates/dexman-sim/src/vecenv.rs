@@ -98,15 +98,7 @@ impl VecEnv {
         objects: Option<&[Rigid]>,
     ) -> Result<()> {
         let (dof, n_obj) = (self.template.dof(), self.template.num_objects());
-        let mut seen = vec![false; self.envs.len()];
-        for &i in ids {
-            if i >= self.envs.len() || std::mem::replace(&mut seen[i], true) {
-                return Err(invalid(
-                    "env_ids",
-                    format!("{i} is out of range or repeated"),
-                ));
-            }
-        }
+        self.check_ids(ids)?;
         if q.is_some_and(|q| q.len() != ids.len() * dof) {
             return Err(invalid("q", format!("expected ({}, {dof})", ids.len())));
         }
@@ -147,6 +139,80 @@ impl VecEnv {
             self.envs[i] = w;
             self.stepped[i] = None;
         }
+        Ok(())
+    }
+
+    /// How many times each world has been reset: world `i`'s next reset draws its
+    /// perturbation from `(seed, i, reset_counts()[i])`.
+    pub fn reset_counts(&self) -> &[u64] {
+        &self.resets
+    }
+
+    /// Sets the reset counters of worlds `ids` (see [`VecEnv::reset_counts`]): with them a
+    /// saved world's last reset can be made again, perturbation and all.
+    pub fn set_reset_counts(&mut self, ids: &[usize], counts: &[u64]) -> Result<()> {
+        self.check_ids(ids)?;
+        if counts.len() != ids.len() {
+            return Err(invalid(
+                "counts",
+                format!("{} counts for {} worlds", counts.len(), ids.len()),
+            ));
+        }
+        for (&i, &k) in ids.iter().zip(counts) {
+            self.resets[i] = k;
+        }
+        Ok(())
+    }
+
+    fn check_ids(&self, ids: &[usize]) -> Result<()> {
+        let mut seen = vec![false; self.envs.len()];
+        for &i in ids {
+            if i >= self.envs.len() || std::mem::replace(&mut seen[i], true) {
+                return Err(invalid(
+                    "env_ids",
+                    format!("{i} is out of range or repeated"),
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    /// Sets the PD targets `(len(ids)·dof)` of worlds `ids` and advances those worlds one
+    /// control period; the others stay as they are. A world stepped alone ends exactly as it
+    /// would have in a step of all of them (each world is stepped on its own).
+    pub fn step_some(&mut self, ids: &[usize], targets: &[f64]) -> Result<()> {
+        let dof = self.template.dof();
+        self.check_ids(ids)?;
+        if targets.len() != ids.len() * dof {
+            return Err(invalid(
+                "joint_targets",
+                format!(
+                    "expected ({}, {dof}), got {} values",
+                    ids.len(),
+                    targets.len()
+                ),
+            ));
+        }
+        dexman_geom::types::check_finite("joint_targets", targets)?;
+        let mut row = vec![usize::MAX; self.envs.len()];
+        for (r, &i) in ids.iter().enumerate() {
+            row[i] = r;
+        }
+        let mut pairs: Vec<_> = self
+            .envs
+            .iter_mut()
+            .zip(&mut self.stepped)
+            .zip(&row)
+            .filter(|(_, &r)| r != usize::MAX)
+            .map(|((w, o), &r)| (w, o, r))
+            .collect();
+        parallel::for_each_chunk_mut(&mut pairs, 1, |_, chunk| {
+            let (w, obs, r) = &mut chunk[0];
+            w.set_targets(&targets[*r * dof..(*r + 1) * dof])
+                .expect("checked above");
+            w.step();
+            **obs = Some(observation(w));
+        });
         Ok(())
     }
 

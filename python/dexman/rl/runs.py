@@ -7,7 +7,10 @@ per term, losses, success rate, env-steps/s, time shares, ``eval/*`` where the b
 evaluated), ``budget.json`` (why and where training stopped, every evaluation: see
 :class:`BudgetConfig`), the same scalars as TensorBoard event files in ``tensorboard/``
 (``tensorboard --logdir RUN``) and ``curve.png``, one panel per quantity. Training resumes from
-the checkpoint when there is one.
+the checkpoint when there is one, exactly: the checkpoint holds the simulator's worlds, the
+task's episodes and the random states too, so a run stopped anywhere and resumed ends with the
+same policy, log and evaluations as one never stopped (the updates after the checkpoint are
+done again; the log keeps each update once and TensorBoard purges the steps done again).
 """
 
 from __future__ import annotations
@@ -24,10 +27,10 @@ import torch
 
 from dexman import sim
 from dexman._artifacts import atomic_write
+from dexman._config import build
 from dexman.errors import InvalidInputError
 from dexman.retarget import Reference
 from dexman.rl.ppo import PPO, PPOConfig
-from dexman.rl.rewards import RewardConfig
 from dexman.rl.task import TaskConfig, TaskData, TrackingTask
 
 __all__ = ["PRESETS", "BudgetConfig", "TrainConfig", "evaluate", "load_task", "save_task", "train"]
@@ -112,19 +115,11 @@ class TrainConfig:
 
     @classmethod
     def from_dict(cls, d: dict) -> TrainConfig:
-        d = dict(d)
-        d.pop("observation_layout", None)  # a run's mark, checked where runs are read
-        try:
-            task = dict(d.pop("task", {}))
-            rewards = RewardConfig(**task.pop("rewards", {}))
-            ppo = dict(d.pop("ppo", {}))
-            if "hidden" in ppo:
-                ppo["hidden"] = tuple(ppo["hidden"])
-            budget = BudgetConfig(**d.pop("budget", {}))
-            return cls(ppo=PPOConfig(**ppo), task=TaskConfig(rewards=rewards, **task),
-                       budget=budget, **d)  # fmt: skip
-        except TypeError as exc:
-            raise InvalidInputError(f"config: {exc}") from exc
+        """A config from a dict of its settings, each checked against its type
+        (:func:`dexman._config.build`)."""
+        if isinstance(d, dict):
+            d = {k: v for k, v in d.items() if k != "observation_layout"}  # a run's mark
+        return build(cls, d)
 
 
 OBSERVATION_LAYOUT = 2
@@ -232,13 +227,31 @@ def _curve(log_path: Path, png: Path) -> None:
         plt.close(fig)
 
 
-def _tensorboard(run: Path):
-    """A TensorBoard writer of ``run/tensorboard`` (None when TensorBoard is not installed)."""
+def _tensorboard(run: Path, purge_step: int | None = None):
+    """A TensorBoard writer of ``run/tensorboard`` (None when TensorBoard is not installed);
+    events at and after ``purge_step`` that an earlier session wrote are dropped."""
     try:
         from torch.utils.tensorboard import SummaryWriter
     except ImportError:
         return None
-    return SummaryWriter(log_dir=str(run / "tensorboard"))
+    return SummaryWriter(log_dir=str(run / "tensorboard"), purge_step=purge_step)
+
+
+def _truncate_log(path: Path, updates: int) -> None:
+    """Drops the log's lines after update ``updates`` (the ones a resumed run does again)."""
+    if not path.exists():
+        return
+    lines = path.read_text().splitlines(keepends=True)
+
+    def before(line: str) -> bool:
+        try:
+            return json.loads(line)["update"] <= updates
+        except (ValueError, KeyError):  # a line cut short by the stop
+            return False
+
+    kept = [x for x in lines if before(x)]
+    if len(kept) != len(lines):
+        atomic_write(path, lambda p: p.write_text("".join(kept)))
 
 
 class _Schedule:
@@ -357,6 +370,10 @@ def train(
     schedule = _Schedule(config, data, state.get("budget") if state else None)
     if state is not None:
         ppo.load_state_dict(state)
+        if "task" in state:  # the whole state: the run goes on as if never stopped
+            ppo.obs = task.load_state_dict(state["task"])
+            torch.set_rng_state(state["torch_rng"])
+        _truncate_log(run / "log.jsonl", ppo.updates)
         log(f"resumed at update {ppo.updates}")
         if schedule.stop == "budget" and ppo.updates < config.updates:
             schedule.stop = None  # resumed with a larger budget than the one it stopped at
@@ -365,10 +382,13 @@ def train(
     if schedule.stop is None and schedule.due(ppo.updates) and not schedule.evaluations:
         schedule.evaluate(ppo)  # the start: the retargeted replay, near enough
     last: dict = {}
-    board = _tensorboard(run)
+    steps = config.ppo.horizon * config.num_envs
+    board = _tensorboard(run, (ppo.updates + 1) * steps if state is not None else None)
 
     def save() -> None:
-        _atomic_torch_save(ppo.state_dict() | {"budget": schedule.state()}, ckpt)
+        whole = {"budget": schedule.state(), "task": task.state_dict(),
+                 "torch_rng": torch.get_rng_state()}  # fmt: skip
+        _atomic_torch_save(ppo.state_dict() | whole, ckpt)
         _curve(run / "log.jsonl", run / "curve.png")
         atomic_write(run / "budget.json",
                      lambda p: p.write_text(json.dumps(schedule.summary(), indent=2)))  # fmt: skip

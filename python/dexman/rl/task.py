@@ -349,6 +349,31 @@ class TrackingTask:
             self._reset(ids)
         return self._obs(), torch.tensor(rew, dtype=torch.float32), torch.tensor(done), info
 
+    _STATE = ("t", "t_start", "res_pos", "res_rot", "res_jnt", "ok", "err_pos", "err_rot")
+
+    def state_dict(self) -> dict:
+        """Everything a task of the same data, size, seed and config needs to continue
+        exactly from here (:meth:`load_state_dict`): the simulator's worlds
+        (:meth:`dexman.sim.VecEnv.state_dict`), the episodes' frames, residuals and errors,
+        the start heights and the reset generator's state."""
+        return {
+            "env": self.env.state_dict(),
+            "arrays": {k: getattr(self, k).copy() for k in self._STATE},
+            "start_z": self.start_z.clone(),
+            "init_rng": self._init_rng.bit_generator.state,
+            "bound_scale": self.bound_scale,
+        }
+
+    def load_state_dict(self, state: dict) -> torch.Tensor:
+        """Continues from a :meth:`state_dict`; returns the observation ``(N, num_obs)``."""
+        self.state = self.env.load_state_dict(state["env"])
+        for k in self._STATE:
+            setattr(self, k, np.array(state["arrays"][k]))
+        self.start_z = state["start_z"].clone()
+        self._init_rng.bit_generator.state = state["init_rng"]
+        self.bound_scale = float(state["bound_scale"])
+        return self._obs()
+
     def set_progress(self, done: float) -> None:
         """Tells the task the share ``done`` in ``[0, 1]`` of the training's updates behind
         it, which sets the termination bounds of :attr:`TaskConfig.curriculum`. Evaluation

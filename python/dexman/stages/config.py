@@ -8,6 +8,7 @@ import json
 from dataclasses import dataclass, field
 
 from dexman import robot as robot_mod
+from dexman._config import build
 from dexman.errors import InvalidInputError
 from dexman.perception.track import PerceptionConfig
 from dexman.perception.window import WindowConfig
@@ -48,17 +49,9 @@ class PipelineConfig:
 
     @classmethod
     def from_dict(cls, d: dict) -> PipelineConfig:
-        d = dict(d)
-        try:
-            train = TrainConfig.from_dict(d.pop("train", {}))
-            d["reach"] = ReachConfig(**d.get("reach", {}))
-            p = dict(d.pop("perception", {}))
-            if "scales" in p:
-                p["scales"] = tuple(p["scales"])
-            window = WindowConfig(**d.pop("window", {}))
-            return cls(train=train, perception=PerceptionConfig(**p), window=window, **d)
-        except TypeError as exc:
-            raise InvalidInputError(f"config: {exc}") from exc
+        """A config from a dict of its settings (``to_dict``'s, or a part of it), each checked
+        against its type (:func:`dexman._config.build`)."""
+        return build(cls, d)
 
     def hash(self) -> str:
         """12 hex digits of the SHA-256 of the sorted JSON of :meth:`to_dict`."""
