@@ -416,6 +416,15 @@ def test_the_budget_stops_a_learnt_run_gives_up_a_flat_one_and_extends_an_improv
         assert s.decide(u, True) is None
     _seen(s, 100, 0.0)
     assert s.decide(100, True) == "not progressing" and s.best["update"] == 0
+    # A long demo tracked further and further before its first success goes on (the long
+    # pour's evaluations: success 0 for 100 updates, first successes at 110).
+    s = _schedule(patience=100)
+    _seen(s, 0, 0.25, 0.55)
+    for u, tracked in ((10, 0.76), (20, 0.71), (50, 0.91), (60, 0.51), (100, 0.82)):
+        _seen(s, u, 0.0, tracked)
+    assert s.decide(100, True) is None and s.progressed() == 50 and s.best["update"] == 0
+    _seen(s, 150, 0.0, 0.92)  # within min_delta of 0.91: no progress
+    assert s.decide(150, True) == "not progressing"
     # At the default budget: a best found 20 updates ago goes on, up to half the budget more.
     s = _schedule(updates=300)
     _seen(s, 0, 0.0)

@@ -46,13 +46,16 @@ class BudgetConfig:
     An evaluation scores its success rate and its tracked share (the mean share of the
     reference's frames before an episode ended; 1 when all succeed); one is *better* than
     the best so far when its success rate is higher, or equal with a tracked share higher by
-    ``min_delta``. Training stops
+    ``min_delta``. A run *progresses* at an evaluation that reaches a success rate above
+    every earlier one, or a tracked share ``min_delta`` above every earlier one: a long demo
+    is often tracked further and further for many updates before its first success.
+    Training stops
 
     * ``"learnt"``: ``learnt_evaluations`` evaluations in a row reach ``learnt`` success;
-    * ``"not progressing"``: ``patience`` updates without a better evaluation;
-    * ``"budget"``: at :attr:`TrainConfig.updates`, unless the best evaluation is at most
-      ``extend_window`` updates old and not the start's: then it goes on while that holds, up
-      to ``extend`` times ``updates`` more.
+    * ``"not progressing"``: ``patience`` updates without progress;
+    * ``"budget"``: at :attr:`TrainConfig.updates`, unless it progressed within the last
+      ``extend_window`` updates (after the start): then it goes on while that holds, up to
+      ``extend`` times ``updates`` more.
 
     With ``keep = "best"`` the policy that is evaluated afterwards (and curated) is the one of
     the best evaluation, so a run never ends below the policy it started from (the retargeted
@@ -321,13 +324,24 @@ class _Schedule:
             return None
         if self.streak >= b.learnt_evaluations:
             return "learnt"
-        since = updates - self.best["update"]
-        if since >= b.patience:
+        first, last = self.evaluations[0]["update"], self.progressed()
+        if updates - last >= b.patience:
             return "not progressing"
-        improving = since <= b.extend_window and self.best["update"] > 0
+        improving = updates - last <= b.extend_window and last > first
         if updates >= self.config.updates and (updates >= self.cap or not improving):
             return "budget"
         return None
+
+    def progressed(self) -> int:
+        """The update of the last evaluation at which the run progressed (see
+        :class:`BudgetConfig`)."""
+        d = self.config.budget.min_delta
+        at, success, tracked = 0, -1.0, -1.0
+        for e in self.evaluations:
+            if e["success_rate"] > success or e["tracked"] >= tracked + d:
+                at = e["update"]
+            success, tracked = max(success, e["success_rate"]), max(tracked, e["tracked"])
+        return at
 
 
 def train(
