@@ -249,3 +249,31 @@ def test_numbers_from_json_keep_the_config_and_its_hash():
     assert again == cfg and again.hash() == cfg.hash()
     ints = PipelineConfig.from_dict({"train": {"task": {"action_pos": 1}}})
     assert ints.train.task.action_pos == 1.0 and isinstance(ints.train.task.action_pos, float)
+
+
+# ------------------------------------------------------------------ robots
+
+NOT_ROBOTS = {
+    "a box on a hinge": '<mujoco model="box"><worldbody><body name="b"><joint name="j" '
+    'type="hinge"/><geom type="box" size="0.1 0.1 0.1"/></body></worldbody></mujoco>',
+    "no bodies": '<mujoco model="nothing"><worldbody/></mujoco>',
+    "a ball joint": '<mujoco model="ball"><worldbody><body name="b"><joint type="ball"/><geom '
+    'type="sphere" size="0.1"/></body></worldbody></mujoco>',
+    "a wrist without fingers": '<mujoco model="w"><worldbody><body name="b"><joint name="j" '
+    'type="hinge"/><geom type="sphere" size="0.1"/><site name="right_wrist"/><site '
+    'name="left_wrist"/></body></worldbody></mujoco>',
+}
+
+
+@pytest.mark.parametrize("what", sorted(NOT_ROBOTS))
+def test_a_description_that_is_not_a_robot_fails_the_demo_by_name(what, videos, tmp_path):
+    from dexman.curate import process_demo
+    from dexman.stages import PipelineConfig
+
+    xml = tmp_path / "robot.xml"
+    xml.write_text(NOT_ROBOTS[what])
+    cfg = PipelineConfig(robot=str(xml))
+    res = process_demo(str(videos / "rest"), "rest", str(tmp_path / "work"), cfg.to_dict(),
+                       threads=1, say=lambda m: None)  # fmt: skip
+    assert res.error and res.traceback is None, res.traceback  # a named error, no traceback
+    assert any(w in res.error for w in ("robot", "hands", "joint", "bodies", "keypoint"))
