@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 
 from dexman import cli, curate, datasets, executors, features, sources
+from dexman._faults import FAULT_ENV
 from dexman.sources import synthetic
 from tests.conftest import CLIP
 
@@ -145,13 +146,13 @@ def test_the_dataset_opens_in_other_readers(tmp_path, demo_src):
 def test_faults_stay_with_their_demo(tmp_path, demo_src, monkeypatch):
     videos = videos_with(tmp_path, demo_src, ("rest", "rest_raise", "rest_kill"))
     out, cfg = tmp_path / "ds", curate.CurateConfig.from_dict(CONFIG)
-    monkeypatch.setenv(curate.FAULT_ENV, "rest_kill:train:kill")
+    monkeypatch.setenv(FAULT_ENV, "rest_kill:train:kill")
     report = curate.curate(videos, out, cfg, workers=2, log=lambda m: None)
     rows = {r["demo"]: r for r in report["rows"]}
     assert "killed by SIGKILL" in rows["rest_kill"]["error"]
     assert rows["rest_kill"]["stage"] == "retarget"  # the stages before it are kept
     assert rows["rest"]["error"] is None and rows["rest_raise"]["error"] is None
-    monkeypatch.setenv(curate.FAULT_ENV, "rest:evaluate:raise")
+    monkeypatch.setenv(FAULT_ENV, "rest:evaluate:raise")
     # A stage that raises; the killed demo now goes through from its cached stages.
     shutil.rmtree(tmp_path / "ds")
     report = curate.curate(videos, out, cfg, log=lambda m: None)
@@ -513,14 +514,14 @@ def test_a_worker_stops_when_its_run_is_killed(tmp_path, demo_src):
 def test_a_full_stage_cache_is_named(tmp_path, demo_src, monkeypatch):
     videos = videos_with(tmp_path, demo_src, ("rest", "full"))
     out, cfg = tmp_path / "ds", curate.CurateConfig.from_dict(CONFIG)
-    monkeypatch.setenv(curate.FAULT_ENV, "full:train:enospc")
+    monkeypatch.setenv(FAULT_ENV, "full:train:enospc")
     report = curate.curate(videos, out, cfg, log=lambda m: None)
     rows = {r["demo"]: r for r in report["rows"]}
     assert "No space left on device" in rows["full"]["error"]
     assert rows["full"]["error"].startswith("train: ") and rows["rest"]["error"] is None
     assert not list((out / ".work").rglob("*.tmp"))
     # The result itself cannot be saved: it reaches the dataset through the pipe.
-    monkeypatch.setenv(curate.FAULT_ENV, "full:result:enospc")
+    monkeypatch.setenv(FAULT_ENV, "full:result:enospc")
     report = curate.curate(videos, out, cfg, log=lambda m: None)
     rows = {r["demo"]: r for r in report["rows"]}
     assert rows["full"]["error"] is None and rows["full"]["episodes"] >= 1

@@ -409,22 +409,32 @@ def test_the_budget_stops_a_learnt_run_gives_up_a_flat_one_and_extends_an_improv
     assert s.decide(15, False) is None  # between evaluations nothing is decided
     _seen(s, 20, 0.95)
     assert s.decide(20, True) == "learnt"
+    # A demo that never succeeds and is tracked no further is given up ...
     s = _schedule(patience=100)
-    _seen(s, 0, 0.25)
+    _seen(s, 0, 0.0)
     for u in range(10, 100, 10):
-        _seen(s, u, 0.25, tracked=0.51)  # within min_delta of the best: not better
+        _seen(s, u, 0.0, tracked=0.51)  # within min_delta of the start: no progress
         assert s.decide(u, True) is None
     _seen(s, 100, 0.0)
     assert s.decide(100, True) == "not progressing" and s.best["update"] == 0
-    # A long demo tracked further and further before its first success goes on (the long
-    # pour's evaluations: success 0 for 100 updates, first successes at 110).
+    # ... one tracked further a little at a time is not (the long two-hand carry's
+    # evaluations: success 0, the tracked share creeping from 0.04 to 0.32) ...
     s = _schedule(patience=100)
-    _seen(s, 0, 0.25, 0.55)
-    for u, tracked in ((10, 0.76), (20, 0.71), (50, 0.91), (60, 0.51), (100, 0.82)):
+    for u, tracked in ((0, 0.04), (10, 0.11), (20, 0.27), (30, 0.28), (40, 0.28), (50, 0.287),
+                       (60, 0.30), (70, 0.30), (80, 0.29), (90, 0.30), (100, 0.31), (110, 0.31),
+                       (120, 0.318)):  # fmt: skip
         _seen(s, u, 0.0, tracked)
-    assert s.decide(100, True) is None and s.progressed() == 50 and s.best["update"] == 0
-    _seen(s, 150, 0.0, 0.92)  # within min_delta of 0.91: no progress
-    assert s.decide(150, True) == "not progressing"
+        assert s.decide(u, True) is None
+    assert s.progressed() == 60
+    _seen(s, 160, 0.0, 0.31)
+    assert s.decide(160, True) == "not progressing"
+    # ... nor one that succeeds at times, however it swings (the long lift's: 0.69 at 50,
+    # then 0-0.56 for 100 updates).
+    s = _schedule(patience=100)
+    for u, success in ((0, 0.375), (40, 0.125), (50, 0.6875), (60, 0.06), (100, 0.0),
+                       (120, 0.5625), (150, 0.375)):  # fmt: skip
+        _seen(s, u, success, 0.9)
+    assert s.progressed() == 50 and s.decide(150, True) is None
     # At the default budget: a best found 20 updates ago goes on, up to half the budget more.
     s = _schedule(updates=300)
     _seen(s, 0, 0.0)

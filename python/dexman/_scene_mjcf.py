@@ -10,14 +10,18 @@ from pathlib import Path
 import numpy as np
 
 from dexman.collision import CollisionConfig, collision_shape
-from dexman.sim import OBJECT_FRICTION, TABLE_FRICTION
 
 
 def write_scene_mjcf(
-    scene, path: str | os.PathLike, gravity_compensation: bool, collision: CollisionConfig | None
+    scene,
+    path: str | os.PathLike,
+    gravity_compensation: bool,
+    collision: CollisionConfig | None,
+    frictions: tuple[float, float],
 ) -> Path:
-    """Writes ``scene`` to ``path`` as :meth:`dexman.sim.Scene.to_mjcf` documents; returns the
-    path."""
+    """Writes ``scene`` to ``path`` as :meth:`dexman.sim.Scene.to_mjcf` documents, with the
+    sliding ``frictions`` (table, objects) the simulator uses; returns the path."""
+    table_friction, object_friction = frictions
     from dexman import robot as robot_mod
 
     src = robot_mod.load(scene.robot).mjcf_path
@@ -38,7 +42,7 @@ def write_scene_mjcf(
         "geom", name="table", type="box",
         pos=_v([*t.center, t.height - t.thickness / 2]),
         size=_v([t.size[0] / 2, t.size[1] / 2, t.thickness / 2]),
-        friction=f"{TABLE_FRICTION} 0.005 0.0001", rgba="0.6 0.45 0.3 1",
+        friction=f"{table_friction} 0.005 0.0001", rgba="0.6 0.45 0.3 1",
     ))  # fmt: skip
     asset = root.find("asset")
     if asset is None:
@@ -58,7 +62,7 @@ def write_scene_mjcf(
             if mf is not None:
                 mesh.set("face", " ".join(map(str, mf.ravel())))
             ET.SubElement(body, "geom", type="mesh", mesh=name, density=_v([o.density]),
-                          friction=f"{OBJECT_FRICTION} 0.005 0.0001", condim="4")  # fmt: skip
+                          friction=f"{object_friction} 0.005 0.0001", condim="4")  # fmt: skip
     out = Path(path)
     out.parent.mkdir(parents=True, exist_ok=True)
     ET.ElementTree(root).write(out, encoding="unicode")

@@ -14,17 +14,16 @@ all is the run a failure.
 
 from __future__ import annotations
 
-import errno
 import json
 import os
 import shutil
-import signal
 import time
 import traceback
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from dexman._artifacts import atomic_write
+from dexman._faults import fault
 from dexman.errors import DatasetError, DexmanError, InvalidInputError
 from dexman.executors import run_local, run_ray
 from dexman.stages import STAGES, Context
@@ -35,9 +34,6 @@ __all__ = ["PRESETS", "CameraConfig", "CurateConfig", "DemoResult", "curate", "p
 
 CurateConfig = PipelineConfig
 """The settings of a curation run: those of every stage (:class:`PipelineConfig`)."""
-FAULT_ENV = "DEXMAN_FAULT"
-"""Test hook: ``<demo id>:<stage>:<raise|exit|kill|enospc>`` fails that stage of that demo so
-(``enospc``: as a full disk does; stage ``result``: the worker's saving of its result)."""
 
 
 @dataclass
@@ -60,17 +56,17 @@ class DemoResult:
     """Why the demo was not processed although nothing failed (e.g. already in the dataset)."""
 
 
-def _fault(name: str, stage: str) -> None:
-    d, s, how = [*os.environ.get(FAULT_ENV, "").split(":"), "raise", "raise"][:3]
-    if d != name or s != stage:
-        return
-    if how == "exit":
-        os._exit(3)
-    if how == "kill":
-        os.kill(os.getpid(), signal.SIGKILL)
-    if how == "enospc":
-        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
-    raise RuntimeError(f"injected fault in {stage}")
+def _dead(job: dict, why: str) -> DemoResult:
+    """The result of a job whose worker died: how far its stage cache got, and ``why``."""
+    done = stages_done(Path(job["work"]))
+    return DemoResult(
+        job["name"],
+        job["path"],
+        job.get("digest", ""),
+        stage=done[-1] if done else None,
+        error=why,
+        seconds=time.perf_counter() - job.get("launched", time.perf_counter()),
+    )
 
 
 def stages_done(work: Path) -> list[str]:
@@ -125,7 +121,7 @@ def process_demo(
             if not cached:
                 if progress is not None:
                     progress(stage.name, 0, 0)  # the stage starts; its total is not known yet
-                _fault(name, stage.name)
+                fault(name, stage.name)
                 if stale:  # an input was recomputed: nothing of this stage's folder holds
                     shutil.rmtree(wd / stage.folder, ignore_errors=True)
                 for later in STAGES[k:]:  # what follows a recomputed stage is stale
@@ -383,9 +379,10 @@ def curate(
     interrupted = False
     try:
         if executor == "local":
-            run_local(todo, n_workers, threads, emit, finish, live.update)
+            run_local(todo, process_demo, _dead, n_workers, threads, emit, finish, live.update)
         else:
-            run_ray(todo, n_workers, threads, address, emit, finish, ray_timeout)
+            run_ray(todo, process_demo, _dead, n_workers, threads, address, emit, finish,
+                    ray_timeout)  # fmt: skip
     except KeyboardInterrupt:
         interrupted = True
     finally:

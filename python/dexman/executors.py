@@ -1,9 +1,11 @@
 """Where a curation's demos run: a process each on this machine, or a Ray task each.
 
-Both take jobs (``{"path", "name", "work", "config"}``) and call ``finish(result)`` once per
-job with the :class:`~dexman.curate.DemoResult` of
-:func:`~dexman.curate.process_demo`, or one that records how the worker died; progress lines
-go to ``emit``. A job's fault never stops the others.
+Both take jobs (``{"path", "name", "work", "config"}``), the function that runs one
+(``task(path, name, work, config, threads, say=, digest=, progress=)``, a module-level
+function, as :func:`dexman.curate.process_demo`) and the one that says how a job whose worker
+died ended (``dead(job, why)``); they call ``finish(result)`` once per job with ``task``'s
+result or ``dead``'s. Progress lines go to ``emit``. A job's fault never stops the others.
+The executors import nothing of what they run.
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ import time
 from pathlib import Path
 
 from dexman._artifacts import atomic_write
+from dexman._faults import fault
 from dexman.errors import DexmanError
 
 __all__ = ["run_local", "run_ray"]
@@ -36,9 +39,7 @@ def _stop_with_parent(parent: int) -> None:
         os._exit(1)
 
 
-def _worker(path, name, work, config, threads, conn, parent, digest="") -> None:
-    from dexman.curate import _fault, process_demo
-
+def _worker(task, path, name, work, config, threads, conn, parent, digest="") -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C
     _stop_with_parent(parent)
 
@@ -56,10 +57,9 @@ def _worker(path, name, work, config, threads, conn, parent, digest="") -> None:
             last[0] = now
             say(("progress", stage, done, total))
 
-    res = process_demo(path, name, work, config, threads, say=say, digest=digest,
-                       progress=progress)  # fmt: skip
+    res = task(path, name, work, config, threads, say=say, digest=digest, progress=progress)
     try:
-        _fault(name, "result")
+        fault(name, "result")
         atomic_write(Path(work) / "result.pkl", lambda p: p.write_bytes(pickle.dumps(res)))
     except OSError as exc:  # a full stage cache: the result goes through the pipe instead
         res.note = f"its result could not be saved in {work} ({exc})"
@@ -93,21 +93,8 @@ def _drain(conn, emit, results: list | None = None, progress=None) -> bool:
         return False
 
 
-def _dead(job: dict, why: str):
-    from dexman.curate import DemoResult, stages_done
-
-    done = stages_done(Path(job["work"]))
-    return DemoResult(
-        job["name"],
-        job["path"],
-        job.get("digest", ""),
-        stage=done[-1] if done else None,
-        error=why,
-        seconds=time.perf_counter() - job.get("launched", time.perf_counter()),
-    )
-
-
-def run_local(jobs, workers: int, threads: int, emit, finish, progress=None) -> None:
+def run_local(jobs, task, dead, workers: int, threads: int, emit, finish,
+              progress=None) -> None:  # fmt: skip
     """One process per demo (so a crash takes only its demo), ``workers`` at a time.
 
     Each worker has a pipe of its own for its progress lines. A queue shared by all
@@ -125,7 +112,7 @@ def run_local(jobs, workers: int, threads: int, emit, finish, progress=None) -> 
                 recv, send = ctx.Pipe(duplex=False)
                 p = ctx.Process(
                     target=_worker,
-                    args=(job["path"], job["name"], job["work"], job["config"], threads, send,
+                    args=(task, job["path"], job["name"], job["work"], job["config"], threads, send,
                           os.getpid(), job.get("digest", "")),
                     daemon=True,
                 )  # fmt: skip
@@ -162,7 +149,7 @@ def run_local(jobs, workers: int, threads: int, emit, finish, progress=None) -> 
                         if code is not None and code < 0
                         else f"exit status {code}"
                     )
-                    res = _dead(job, f"the worker died ({why})")
+                    res = dead(job, f"the worker died ({why})")
                     emit(f"{name}: {res.error}")
                 finish(res)
     finally:
@@ -217,7 +204,7 @@ def _init_ray(ray, address: str | None, num_cpus: int, timeout: float) -> None:
         raise DexmanError(f"{where}: {type(failed[0]).__name__}: {failed[0]}") from failed[0]
 
 
-def run_ray(jobs, workers: int, threads: int, address: str | None, emit, finish,
+def run_ray(jobs, task, dead, workers: int, threads: int, address: str | None, emit, finish,
             timeout: float = 60.0) -> None:  # fmt: skip
     """One Ray task per demo; a task that raises or whose worker dies fails only its demo.
     The work dir must be on a filesystem every node sees. Connecting to the cluster (or
@@ -226,11 +213,9 @@ def run_ray(jobs, workers: int, threads: int, address: str | None, emit, finish,
         import ray
     except ImportError as exc:
         raise DexmanError("--executor ray needs Ray: pip install 'dexman[ray]'") from exc
-    from dexman.curate import process_demo
-
     if not ray.is_initialized():
         _init_ray(ray, address, workers * threads, timeout)
-    remote = ray.remote(num_cpus=threads, max_retries=0)(process_demo)
+    remote = ray.remote(num_cpus=threads, max_retries=0)(task)
     refs = {}
     for j in jobs:
         j["launched"] = time.perf_counter()
@@ -242,6 +227,6 @@ def run_ray(jobs, workers: int, threads: int, address: str | None, emit, finish,
         try:
             res = ray.get(ready[0])
         except Exception as exc:
-            res = _dead(job, f"the Ray task failed ({type(exc).__name__}: {exc})")
+            res = dead(job, f"the Ray task failed ({type(exc).__name__}: {exc})")
             emit(f"{job['name']}: {res.error}")
         finish(res)

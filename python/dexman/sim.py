@@ -260,7 +260,8 @@ class Scene:
         :class:`SimConfig`'s default cancels gravity on the robot."""
         from dexman._scene_mjcf import write_scene_mjcf
 
-        return write_scene_mjcf(self, path, gravity_compensation, collision)
+        return write_scene_mjcf(self, path, gravity_compensation, collision,
+                                (TABLE_FRICTION, OBJECT_FRICTION))  # fmt: skip
 
 
 # --------------------------------------------------------------------------- batched rollouts

@@ -46,13 +46,16 @@ class BudgetConfig:
     An evaluation scores its success rate and its tracked share (the mean share of the
     reference's frames before an episode ended; 1 when all succeed); one is *better* than
     the best so far when its success rate is higher, or equal with a tracked share higher by
-    ``min_delta``. A run *progresses* at an evaluation that reaches a success rate above
-    every earlier one, or a tracked share ``min_delta`` above every earlier one: a long demo
-    is often tracked further and further for many updates before its first success.
-    Training stops
+    ``min_delta``. A run *progresses* at an evaluation whose success rate is above, or whose
+    tracked share is ``min_delta`` above, those of the evaluation where it last progressed
+    (the first evaluation's to begin with): a long demo is often tracked further and further,
+    a little at a time, for many updates before its first success. Training stops
 
     * ``"learnt"``: ``learnt_evaluations`` evaluations in a row reach ``learnt`` success;
-    * ``"not progressing"``: ``patience`` updates without progress;
+    * ``"not progressing"``: ``patience`` updates without progress while no evaluation has
+      succeeded more often than ``give_up_success``: a demo that yields nothing (out of reach,
+      badly perceived). One that succeeds at times trains its budget: its success swings
+      between evaluations, so a quiet stretch says little about what comes after;
     * ``"budget"``: at :attr:`TrainConfig.updates`, unless it progressed within the last
       ``extend_window`` updates (after the start): then it goes on while that holds, up to
       ``extend`` times ``updates`` more.
@@ -68,6 +71,7 @@ class BudgetConfig:
     learnt: float = 0.9
     learnt_evaluations: int = 2
     patience: int = 100
+    give_up_success: float = 0.0
     min_delta: float = 0.02
     extend: float = 0.5
     extend_window: int = 50
@@ -82,7 +86,7 @@ class BudgetConfig:
             v = getattr(self, key)
             if not (isinstance(v, int) and not isinstance(v, bool) and v >= 1):
                 raise InvalidInputError(f"budget.{key}: a positive integer, got {v!r}")
-        for key in ("learnt", "min_delta", "extend"):
+        for key in ("learnt", "give_up_success", "min_delta", "extend"):
             v = getattr(self, key)
             if not (isinstance(v, int | float) and not isinstance(v, bool) and 0 <= v <= 1):
                 raise InvalidInputError(f"budget.{key}: a share in [0, 1], got {v!r}")
@@ -325,7 +329,7 @@ class _Schedule:
         if self.streak >= b.learnt_evaluations:
             return "learnt"
         first, last = self.evaluations[0]["update"], self.progressed()
-        if updates - last >= b.patience:
+        if updates - last >= b.patience and self.best["success_rate"] <= b.give_up_success:
             return "not progressing"
         improving = updates - last <= b.extend_window and last > first
         if updates >= self.config.updates and (updates >= self.cap or not improving):
@@ -340,7 +344,8 @@ class _Schedule:
         for e in self.evaluations:
             if e["success_rate"] > success or e["tracked"] >= tracked + d:
                 at = e["update"]
-            success, tracked = max(success, e["success_rate"]), max(tracked, e["tracked"])
+                success = max(success, e["success_rate"])
+                tracked = max(tracked, e["tracked"])
         return at
 
 
