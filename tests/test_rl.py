@@ -404,11 +404,14 @@ def _seen(s, update, success, tracked=0.5):
 def test_the_budget_stops_a_learnt_run_gives_up_a_flat_one_and_extends_an_improving_one():
     s = _schedule()
     _seen(s, 0, 0.25)
-    _seen(s, 10, 0.9)
+    _seen(s, 10, 1.0)
     assert s.decide(10, True) is None  # one evaluation at the bar is not yet two in a row
     assert s.decide(15, False) is None  # between evaluations nothing is decided
-    _seen(s, 20, 0.95)
-    assert s.decide(20, True) == "learnt"
+    _seen(s, 20, 0.9375)  # 15 of 16: the streak starts again
+    _seen(s, 30, 1.0)
+    assert s.decide(30, True) is None
+    _seen(s, 40, 1.0)
+    assert s.decide(40, True) == "learnt"
     # A demo that never succeeds and is tracked no further is given up ...
     s = _schedule(patience=100)
     _seen(s, 0, 0.0)

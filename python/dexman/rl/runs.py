@@ -51,7 +51,9 @@ class BudgetConfig:
     (the first evaluation's to begin with): a long demo is often tracked further and further,
     a little at a time, for many updates before its first success. Training stops
 
-    * ``"learnt"``: ``learnt_evaluations`` evaluations in a row reach ``learnt`` success;
+    * ``"learnt"``: ``learnt_evaluations`` evaluations in a row reach ``learnt`` success (by
+      default every start: 15 of 16 twice stopped the bundled two-hand lift at a policy that
+      succeeds 8 times in 10);
     * ``"not progressing"``: ``patience`` updates without progress while no evaluation has
       succeeded more often than ``give_up_success``: a demo that yields nothing (out of reach,
       badly perceived). One that succeeds at times trains its budget: its success swings
@@ -68,7 +70,7 @@ class BudgetConfig:
 
     eval_every: int = 10
     eval_rollouts: int = 16
-    learnt: float = 0.9
+    learnt: float = 1.0
     learnt_evaluations: int = 2
     patience: int = 100
     give_up_success: float = 0.0
