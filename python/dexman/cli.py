@@ -165,8 +165,13 @@ def _train(args) -> int:
         cfg = dataclasses.replace(cfg, task=dataclasses.replace(cfg.task, rewards=rewards))
     resuming = not args.no_resume and (out / "checkpoint.pt").exists()
     data = None if resuming else task_data(_load_track(src))
-    last = rl_train.train(data, out, cfg, resume=not args.no_resume)
-    print(f"trained {last.get('update')} updates -> {out} (log.jsonl, curve.png, checkpoint.pt)")
+    rl_train.train(data, out, cfg, resume=not args.no_resume)
+    summary = out / "budget.json"  # a run of an older dexman has none
+    budget = json.loads(summary.read_text()) if summary.exists() else {"stop": None, "best": None}
+    best, done = budget["best"], len((out / "log.jsonl").read_text().splitlines())
+    kept = "" if best is None else f", kept update {best['update']}'s policy"
+    print(f"trained {done} updates (stop: {budget['stop']}{kept}) -> {out} (budget.json, "
+          "log.jsonl, curve.png, checkpoint.pt)")  # fmt: skip
     return 0
 
 
