@@ -178,30 +178,37 @@ def _probe(address: str, timeout: float) -> None:
         ) from exc
 
 
+_RAY_PROBE = (
+    "import sys, ray\n"
+    "ray.init(address=sys.argv[1], include_dashboard=False, log_to_driver=False)\n"
+    "ray.shutdown()\n"
+)
+
+
 def _init_ray(ray, address: str | None, num_cpus: int, timeout: float) -> None:
-    """``ray.init`` bounded by ``timeout`` s: it waits for a cluster without end otherwise."""
-    import threading
+    """``ray.init``, its wait for a cluster bounded by ``timeout`` s. ``ray.init`` itself
+    cannot be bounded here: it blocks in Ray's own code (two minutes for a port that is not
+    Ray), and run in a thread it ties the local instance's processes to that thread, which
+    end with it. So a cluster's address is first tried by a TCP connection, then by a Ray
+    client in a child process killed after ``timeout``."""
+    import subprocess
+    import sys
 
     if address:
         _probe(address, timeout)
-    kw = {"address": address} if address else {"num_cpus": num_cpus}
-    failed: list[BaseException] = []
-
-    def init() -> None:
         try:
-            ray.init(log_to_driver=True, include_dashboard=False, **kw)
-        except BaseException as exc:  # handed to the caller's thread
-            failed.append(exc)
-
-    t = threading.Thread(target=init, daemon=True)
-    t.start()
-    t.join(timeout)
-    where = f"--address {address}" if address else "a local Ray"
-    if t.is_alive():
-        what = "no Ray cluster answered" if address else "not started"
-        raise DexmanError(f"{where}: {what} within {timeout:g} s (--ray-timeout)")
-    if failed:
-        raise DexmanError(f"{where}: {type(failed[0]).__name__}: {failed[0]}") from failed[0]
+            done = subprocess.run([sys.executable, "-c", _RAY_PROBE, address], timeout=timeout,
+                                  capture_output=True, text=True)  # fmt: skip
+        except subprocess.TimeoutExpired:
+            raise DexmanError(
+                f"--address {address}: no Ray cluster answered within {timeout:g} s (--ray-timeout)"
+            ) from None
+        if done.returncode != 0:
+            last = (done.stderr.strip().splitlines() or ["no message"])[-1]
+            raise DexmanError(f"--address {address}: Ray could not connect ({last})")
+        ray.init(address=address, log_to_driver=True, include_dashboard=False)
+    else:
+        ray.init(num_cpus=num_cpus, log_to_driver=True, include_dashboard=False)
 
 
 def run_ray(jobs, task, dead, workers: int, threads: int, address: str | None, emit, finish,
