@@ -15,8 +15,9 @@ from dexman import cli, geom, perception
 from dexman.errors import InvalidInputError
 from dexman.rl import rewards as R
 from dexman.rl import runs
+from dexman.rl.budget import BudgetConfig, Schedule
 from dexman.rl.ppo import PPO, PPOConfig
-from dexman.rl.runs import BudgetConfig, TrainConfig, evaluate, train
+from dexman.rl.runs import TrainConfig, evaluate, train
 from dexman.rl.task import TaskConfig, TrackingTask
 from dexman.sources import MocapDemo, synthetic
 from dexman.stages.train import task_data
@@ -394,7 +395,7 @@ def test_a_run_checkpoints_resumes_and_evaluates(data, tmp_path):
 
 
 def _schedule(updates=300, **budget):
-    return runs._Schedule(TrainConfig(updates=updates, budget=BudgetConfig(**budget)), None)
+    return Schedule(BudgetConfig(**budget), updates)
 
 
 def _seen(s, update, success, tracked=0.5):

@@ -30,70 +30,11 @@ from dexman._artifacts import atomic_write
 from dexman._config import build
 from dexman.errors import InvalidInputError
 from dexman.retarget import Reference
+from dexman.rl.budget import BudgetConfig, Schedule
 from dexman.rl.ppo import PPO, PPOConfig
 from dexman.rl.task import TaskConfig, TaskData, TrackingTask
 
 __all__ = ["PRESETS", "BudgetConfig", "TrainConfig", "evaluate", "load_task", "save_task", "train"]
-
-
-@dataclass(frozen=True)
-class BudgetConfig:
-    """When training stops, decided between updates from evaluations on fixed starts.
-
-    Every ``eval_every`` updates (and before the first) the policy acts with its mean action
-    from frame 0 in ``eval_rollouts`` worlds whose object starts are drawn once (perturbed as
-    in training, a seed of their own: held out from training's and the final evaluation's).
-    An evaluation scores its success rate and its tracked share (the mean share of the
-    reference's frames before an episode ended; 1 when all succeed); one is *better* than
-    the best so far when its success rate is higher, or equal with a tracked share higher by
-    ``min_delta``. A run *progresses* at an evaluation whose success rate is above, or whose
-    tracked share is ``min_delta`` above, those of the evaluation where it last progressed
-    (the first evaluation's to begin with): a long demo is often tracked further and further,
-    a little at a time, for many updates before its first success. Training stops
-
-    * ``"learnt"``: ``learnt_evaluations`` evaluations in a row reach ``learnt`` success (by
-      default every start: 15 of 16 twice stopped the bundled two-hand lift at a policy that
-      succeeds 8 times in 10);
-    * ``"not progressing"``: ``patience`` updates without progress while no evaluation has
-      succeeded more often than ``give_up_success``: a demo that yields nothing (out of reach,
-      badly perceived). One that succeeds at times trains its budget: its success swings
-      between evaluations, so a quiet stretch says little about what comes after;
-    * ``"budget"``: at :attr:`TrainConfig.updates`, unless it progressed within the last
-      ``extend_window`` updates (after the start): then it goes on while that holds, up to
-      ``extend`` times ``updates`` more.
-
-    With ``keep = "best"`` the policy that is evaluated afterwards (and curated) is the one of
-    the best evaluation, so a run never ends below the policy it started from (the retargeted
-    replay, as the residuals start near zero); ``"last"``: the last update's. Evaluations
-    never change what an update does: a run stopped at update ``k`` has the same first ``k``
-    updates as one without them. ``eval_every = 0``: no evaluations, exactly ``updates``."""
-
-    eval_every: int = 10
-    eval_rollouts: int = 16
-    learnt: float = 1.0
-    learnt_evaluations: int = 2
-    patience: int = 100
-    give_up_success: float = 0.0
-    min_delta: float = 0.02
-    extend: float = 0.5
-    extend_window: int = 50
-    keep: str = "best"
-
-    def __post_init__(self) -> None:
-        for key in ("eval_every", "patience", "extend_window"):
-            v = getattr(self, key)
-            if not (isinstance(v, int) and not isinstance(v, bool) and v >= 0):
-                raise InvalidInputError(f"budget.{key}: an integer >= 0, got {v!r}")
-        for key in ("eval_rollouts", "learnt_evaluations"):
-            v = getattr(self, key)
-            if not (isinstance(v, int) and not isinstance(v, bool) and v >= 1):
-                raise InvalidInputError(f"budget.{key}: a positive integer, got {v!r}")
-        for key in ("learnt", "give_up_success", "min_delta", "extend"):
-            v = getattr(self, key)
-            if not (isinstance(v, int | float) and not isinstance(v, bool) and 0 <= v <= 1):
-                raise InvalidInputError(f"budget.{key}: a share in [0, 1], got {v!r}")
-        if self.keep not in ("best", "last"):
-            raise InvalidInputError(f"budget.keep: 'best' or 'last', got {self.keep!r}")
 
 
 @dataclass(frozen=True)
@@ -263,92 +204,16 @@ def _truncate_log(path: Path, updates: int) -> None:
         atomic_write(path, lambda p: p.write_text("".join(kept)))
 
 
-class _Schedule:
-    """The state of a run's :class:`BudgetConfig`: its evaluations, the best one and its
-    policy, the learnt streak and the reason it stopped; kept in the checkpoint."""
-
-    def __init__(self, config: TrainConfig, data: TaskData, state: dict | None = None) -> None:
-        self.config, self.data = config, data
-        state = state or {}
-        self.evaluations: list[dict] = list(state.get("evaluations", []))
-        self.best: dict | None = state.get("best")
-        self.best_model: dict | None = state.get("best_model")
-        self.streak: int = int(state.get("streak", 0))
-        self.stop: str | None = state.get("stop")
-
-    def state(self) -> dict:
-        keys = ("evaluations", "best", "best_model", "streak", "stop")
-        return {k: getattr(self, k) for k in keys}
-
-    def summary(self) -> dict:
-        """What ``budget.json`` and the evaluation report: the stop, the best evaluation, all
-        of them (no policy)."""
-        return {"stop": self.stop, "best": self.best, "evaluations": self.evaluations}
-
-    @property
-    def cap(self) -> int:
-        """The most updates the run may reach."""
-        b = self.config.budget
-        return self.config.updates + (round(b.extend * self.config.updates) if b.eval_every else 0)
-
-    def due(self, updates: int) -> bool:
-        every = self.config.budget.eval_every
-        return every > 0 and (updates % every == 0 or updates in (self.config.updates, self.cap))
-
-    def evaluate(self, ppo: PPO) -> dict:
-        """Evaluates the policy on the budget's fixed starts and keeps it if it is the best."""
-        b, c = self.config.budget, self.config
-        # A fresh task each time: its worlds' k-th reset perturbations repeat, so every
-        # evaluation starts from the same object poses.
-        task = TrackingTask(self.data, b.eval_rollouts, c.seed + 2000,
-                            dataclasses.replace(c.task, hold_steps=0))  # fmt: skip
-        m = _episodes(task, ppo.model, deterministic=True)
-        row = {"update": ppo.updates} | {k: m[k] for k in ("success_rate", "tracked", "E_t", "E_r")}
-        if self.record(row):
-            self.best_model = {k: v.clone() for k, v in ppo.model.state_dict().items()}
-        return row
-
-    def record(self, row: dict) -> bool:
-        """Adds an evaluation (``update``, ``success_rate``, ``tracked``); True when it is the
-        new best."""
-        b, best = self.config.budget, self.best
-        self.evaluations.append(row)
-        self.streak = self.streak + 1 if row["success_rate"] >= b.learnt else 0
-        if (best is None or row["success_rate"] > best["success_rate"]
-                or (row["success_rate"] == best["success_rate"]
-                    and row["tracked"] >= best["tracked"] + b.min_delta)):  # fmt: skip
-            self.best = row
-            return True
-        return False
-
-    def decide(self, updates: int, evaluated: bool) -> str | None:
-        """The reason to stop after ``updates`` updates, or None to go on."""
-        b = self.config.budget
-        if not b.eval_every:
-            return "budget" if updates >= self.config.updates else None
-        if not evaluated:
-            return None
-        if self.streak >= b.learnt_evaluations:
-            return "learnt"
-        first, last = self.evaluations[0]["update"], self.progressed()
-        if updates - last >= b.patience and self.best["success_rate"] <= b.give_up_success:
-            return "not progressing"
-        improving = updates - last <= b.extend_window and last > first
-        if updates >= self.config.updates and (updates >= self.cap or not improving):
-            return "budget"
-        return None
-
-    def progressed(self) -> int:
-        """The update of the last evaluation at which the run progressed (see
-        :class:`BudgetConfig`)."""
-        d = self.config.budget.min_delta
-        at, success, tracked = 0, -1.0, -1.0
-        for e in self.evaluations:
-            if e["success_rate"] > success or e["tracked"] >= tracked + d:
-                at = e["update"]
-                success = max(success, e["success_rate"])
-                tracked = max(tracked, e["tracked"])
-        return at
+def _evaluate_for_budget(schedule: Schedule, ppo: PPO, data: TaskData, config: TrainConfig):
+    """Evaluates the policy on the budget's fixed starts and records it in ``schedule``."""
+    # A fresh task each time: its worlds' k-th reset perturbations repeat, so every
+    # evaluation starts from the same object poses.
+    task = TrackingTask(data, config.budget.eval_rollouts, config.seed + 2000,
+                        dataclasses.replace(config.task, hold_steps=0))  # fmt: skip
+    m = _episodes(task, ppo.model, deterministic=True)
+    row = {"update": ppo.updates} | {k: m[k] for k in ("success_rate", "tracked", "E_t", "E_r")}
+    schedule.record(row, ppo.model)
+    return row
 
 
 def train(
@@ -388,7 +253,7 @@ def train(
         (run / "budget.json").unlink(missing_ok=True)
     task = TrackingTask(data, config.num_envs, config.seed, config.task)
     ppo = PPO(task, config.ppo, config.seed)
-    schedule = _Schedule(config, data, state.get("budget") if state else None)
+    schedule = Schedule(config.budget, config.updates, state.get("budget") if state else None)
     if state is not None:
         ppo.load_state_dict(state)
         if "task" in state:  # the whole state: the run goes on as if never stopped
@@ -401,7 +266,7 @@ def train(
     if schedule.stop is None and ppo.updates >= schedule.cap:
         schedule.stop = "budget"
     if schedule.stop is None and schedule.due(ppo.updates) and not schedule.evaluations:
-        schedule.evaluate(ppo)  # the start: the retargeted replay, near enough
+        _evaluate_for_budget(schedule, ppo, data, config)  # the start: about the replay
     last: dict = {}
     steps = config.ppo.horizon * config.num_envs
     board = _tensorboard(run, (ppo.updates + 1) * steps if state is not None else None)
@@ -446,7 +311,7 @@ def train(
             evaluated = schedule.due(ppo.updates)
             if evaluated:
                 t3 = time.perf_counter()
-                row = schedule.evaluate(ppo)
+                row = _evaluate_for_budget(schedule, ppo, data, config)
                 line |= {f"eval/{k}": v for k, v in row.items() if k != "update"}
                 line["eval/seconds"] = time.perf_counter() - t3
             schedule.stop = schedule.decide(ppo.updates, evaluated)
@@ -581,7 +446,7 @@ def evaluate(
     reported too, prefixed ``stochastic_`` or ``deterministic_``. Success as §4.2; ``E_r``
     (rad) and ``E_t`` (m) are mean errors over the successful rollouts; ``tracked`` the mean
     share of the frames before a rollout ended. The policy is the one the run's budget kept
-    (:attr:`BudgetConfig.keep`); ``training`` says which: ``updates`` trained,
+    (:attr:`~dexman.rl.budget.BudgetConfig.keep`); ``training`` says which: ``updates`` trained,
     ``policy_update`` (the kept policy's), ``stop`` (the reason, None for a run without a
     budget), ``best`` (its evaluation) and the number of ``evaluations``.
 
