@@ -167,8 +167,8 @@ def test_no_panic_crosses_the_binding(qualname, targets):
         for args in draws:
             try:
                 fn(*args)
-            except Exception as exc:  # any Python error is fine, a panic is not
-                assert type(exc).__name__ != "PanicException", f"{qualname}{_shown(args)}: {exc}"
+            except Exception:  # any Python error is fine; pyo3's PanicException is not one
+                pass
             except BaseException as exc:
                 pytest.fail(f"{qualname}{_shown(args)}: {type(exc).__name__}: {exc}")
     finally:

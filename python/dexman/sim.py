@@ -497,14 +497,10 @@ class VecEnv:
         self._core.set_reset_counts(list(range(n)), [int(c) for c in state["counts"]])
         self._last_reset = [(int(k), np.array(q), None if p is None else np.array(p))
                             for k, q, p in state["resets"]]  # fmt: skip
-        self._steps = []
-        for j in range(longest):  # the journal again, aligned at its end as it was
-            row = np.zeros((n, self.dof))
-            for i in range(n):
-                back = longest - len(targets[i])
-                if j >= back:
-                    row[i] = targets[i][j - back]
-            self._steps.append(row)
+        journal = np.zeros((longest, n, self.dof))  # aligned at its end, as it was
+        for i, t in enumerate(targets):
+            journal[longest - len(t) :, i] = t
+        self._steps = list(journal)
         self._since = np.array([longest - len(t) for t in targets], np.int64)
         return self.observe()
 

@@ -50,15 +50,14 @@ class SkillDataset:
         n = self.info["total_frames"]
         t = t.filter(pa.array(np.asarray(t["index"]) < n))
         index = np.asarray(t["index"])
-        if len(index) != n or not np.array_equal(np.sort(index), np.arange(n)):
+        order = np.argsort(index, kind="stable")
+        if len(index) != n or not np.array_equal(index[order], np.arange(n)):
             raise DatasetError(
                 f"{self.root}: the data files hold {len(index)} frames "
                 f"({len(np.unique(index))} distinct indices), info.json says {n} "
                 "(dexman inspect --check lists the damage)"
             )
-        if not np.array_equal(index, np.arange(n)):
-            t = t.take(pa.array(np.argsort(index, kind="stable")))
-        return t
+        return t if np.array_equal(order, np.arange(n)) else t.take(pa.array(order))
 
     def _entry(self, k: int) -> dict:
         """Episode ``k``'s metadata row, by its ``episode_index``."""

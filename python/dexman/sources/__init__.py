@@ -442,7 +442,7 @@ def load_demo(path: str | Path) -> Demo | MocapDemo:
     if (p / "task.txt").exists():
         sidecars["task.txt"] = p / "task.txt"
     for q in sidecars.values():  # a folder's own entries too; depth chunks' where read
-        for f in [inside(p, q), *(q.iterdir() if q.is_dir() else ())]:
+        for f in [q, *(q.iterdir() if q.is_dir() else ())]:
             inside(p, f)
     return Demo(p, p.name, video, files, n, h, w, fps, K, given, sidecars)
 
