@@ -9,6 +9,7 @@ import pytest
 
 YCB_DIR = Path(__file__).resolve().parents[2] / "shared" / "assets" / "ycb"
 CLIP = Path(__file__).resolve().parents[2] / "shared" / "assets" / "hand_video" / "test_video.mp4"
+REAL_RGBD = Path(__file__).resolve().parents[2] / "shared" / "assets" / "real_rgbd" / "task_3"
 """A real clip of a person's open hand (MediaPipe's test media)."""
 
 

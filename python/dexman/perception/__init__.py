@@ -38,9 +38,10 @@ from dexman import geom
 from dexman import robot as robot_mod
 from dexman.errors import DemoError
 from dexman.perception import estimators
-from dexman.perception.align import align_scene, facing, scene_axes, table_plane, table_points
+from dexman.perception.align import align_scene, facing, scene_axes, table_plane
 from dexman.perception.depth import (
     align_depth_chunks,
+    depth_lag,
     disparity_to_depth,
     hand_depth_scale,
     place_hands_on_depth,
@@ -58,6 +59,7 @@ __all__ = [
     "align_depth_chunks",
     "align_scene",
     "box_mask",
+    "depth_lag",
     "detect_body",
     "detect_hands",
     "disparity_to_depth",
@@ -137,6 +139,38 @@ def _depth(demo, frames, masks, hand_masks, cfg, sensor):
     return np.asarray(out.values, np.float64), out.source, out.kind
 
 
+def _pair_depth(gray, sensor, cfg):
+    """The recording's depth re-paired with the colour frames by the stream lag
+    (``cfg.depth_lag``, else :func:`depth_lag`): ``(depth (T, H, W) with each colour frame's
+    partner, zeros where it has none; the colour frames to keep (their indices) or None when
+    every frame has its partner; a note or "")``."""
+    if sensor is None:
+        return sensor, None, ""
+    n = len(sensor)
+    lag = cfg.depth_lag
+    if lag is None:
+        lag, scores = depth_lag(gray, sensor)
+    else:
+        scores = {}
+    if lag == 0:
+        return sensor, None, ""
+    if abs(lag) >= n - 1:
+        raise DemoError(f"depth_lag: {lag} frames leaves no colour frame with its depth ({n})")
+    paired = np.zeros_like(sensor)
+    keep = np.arange(max(0, -lag), n - max(0, lag))
+    paired[keep] = sensor[keep + lag]
+    how = (
+        f"edges fit {scores[lag]:.2f} against {scores[0]:.2f} unshifted" if scores
+        else "as configured"
+    )  # fmt: skip
+    plural = "s" if abs(lag) > 1 else ""
+    note = (
+        f"the depth stream runs {abs(lag)} frame{plural} {'behind' if lag > 0 else 'ahead of'} "
+        f"the colour ({how}): re-paired, colour frames {keep[0]}–{keep[-1]} of {n} kept"
+    )
+    return paired, keep, note
+
+
 MAX_REACH = 1.2
 """Farthest a person's pelvis can be from the object they handle, metres (an arm's reach and
 a lean); a body detection farther away is a false one."""
@@ -190,6 +224,10 @@ def perceive(
     t0 = time.perf_counter()
     frames = demo.read_frames()
     gray = np.stack([cv2.cvtColor(f, cv2.COLOR_RGB2GRAY) for f in frames])
+    sensor = demo.depth() if cfg.depth in ("auto", "sidecar") else None
+    sensor, keep, lag_note = _pair_depth(gray, sensor, cfg)
+    if lag_note:
+        notes.append(f"depth: {lag_note}")
     timings["read"] = time.perf_counter() - t0
     # Hands.
     t0 = time.perf_counter()
@@ -202,7 +240,6 @@ def perceive(
     say(f"hands: {hand_valid.any(axis=1).mean():.0%} of frames")
     # Masks.
     t0 = time.perf_counter()
-    sensor = demo.depth() if cfg.depth in ("auto", "sidecar") else None
     masks, prov["masks"] = _masks(demo, frames, cfg, sensor)
     if prov["masks"] != "masks/":
         notes.append(f"masks: {prov['masks']}")
@@ -210,10 +247,18 @@ def perceive(
     if hand_masks is not None and len(hand_masks) != demo.num_frames:
         hand_masks = None
     prov["hand_masks"] = "hand_masks/" if hand_masks is not None else "none"
+    if keep is not None:  # frames without a depth partner go now that the masks are made
+        frames, gray, hands, hand_valid, masks = (
+            a[keep] for a in (frames, gray, hands, hand_valid, masks)
+        )
+        sensor = sensor[keep]
+        hand_masks = None if hand_masks is None else hand_masks[keep]
     timings["masks"] = time.perf_counter() - t0
     # Depth.
     t0 = time.perf_counter()
     depth, prov["depth"], kind = _depth(demo, frames, masks, hand_masks, cfg, sensor)
+    if lag_note:
+        prov["depth"] += f" ({lag_note})"
     relative = kind == "disparity"
     if relative:
         depth, (a, b) = disparity_to_depth(depth, hands, hand_valid, demo.K, hand_masks)
@@ -262,7 +307,7 @@ def perceive(
     else:
         vertices, faces = mesh
         first = next(
-            (i for i in range(demo.num_frames) if masks[i].sum() >= cfg.min_object_pixels), None
+            (i for i in range(len(masks)) if masks[i].sum() >= cfg.min_object_pixels), None
         )
         if first is None:
             raise DemoError(f"{demo.path}: the object is never visible in its masks")
@@ -284,7 +329,11 @@ def perceive(
     say(f"object: scale {scale:.2f}, {valid.mean():.0%} valid frames")
     # Scene.
     t0 = time.perf_counter()
-    table_pts = table_points(depth[0], masks[0], hand_masks, demo.K)
+    plane = table_plane(depth[0], masks[0], hand_masks, demo.K, cfg, notes)
+    if plane is None:
+        raise DemoError(
+            f"{demo.path}: fewer than 50 table points in the first frame: cannot find gravity"
+        )
     body = demo.body()
     hips = pelvis = None
     centre = (T_cam_obj[0] @ np.r_[vertices.mean(axis=0) * scale, 1.0])[:3]
@@ -306,7 +355,7 @@ def perceive(
                     f"object, beyond reach ({MAX_REACH} m); ignored"
                 )
     r = robot if isinstance(robot, robot_mod.Robot) else robot_mod.load(robot)
-    T_sim_cam, table_height = align_scene(table_pts, hips, pelvis, centre, cfg, notes, r.pelvis())
+    T_sim_cam, table_height = align_scene(plane, hips, pelvis, centre, cfg, notes, r.pelvis())
     timings["scene"] = time.perf_counter() - t0
     hands_out = np.where(hand_valid[..., None, None], hands, np.nan)
     return HandObjectTrack(
@@ -326,4 +375,5 @@ def perceive(
         timings,
         masks.astype(bool),
         prov,
+        None if keep is None or keep[0] == 0 else keep / demo.fps,
     )

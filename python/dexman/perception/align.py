@@ -10,7 +10,7 @@ import numpy as np
 from dexman import geom
 from dexman.errors import DemoError
 
-__all__ = ["align_scene", "scene_axes", "table_points"]
+__all__ = ["align_scene", "scene_axes", "table_plane", "table_points"]
 
 
 def _rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -27,12 +27,13 @@ def _rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def align_scene(
-    table_points_cam, hips_cam, pelvis_cam, object_centre_cam, cfg, notes, robot_pelvis
+    plane, hips_cam, pelvis_cam, object_centre_cam, cfg, notes, robot_pelvis
 ) -> tuple[np.ndarray, float]:
     """``T_sim_cam (4, 4)`` and the table height (m, simulator frame), App. A.4.
 
     Args:
-        table_points_cam: ``(P, 3)`` table points of the first frame, camera frame.
+        plane: the table's :class:`~dexman.geom.Plane` (camera frame, normal towards the
+            camera) from :func:`table_plane`.
         hips_cam: ``(2, 3)`` left/right hip, or None (the person is then taken to face away
             from the camera).
         pelvis_cam: ``(3,)`` or None (the object is then put at a default workspace point).
@@ -41,9 +42,6 @@ def align_scene(
         notes: list the assumptions made are appended to.
         robot_pelvis: ``(3,)`` the robot's pelvis, simulator frame: the person's goes there.
     """
-    if len(table_points_cam) < 50:
-        raise DemoError("scene: fewer than 50 table points in the first frame: cannot find gravity")
-    plane = geom.fit_plane_ransac(table_points_cam, cfg.table_threshold, seed=cfg.seed)
     n, d = plane.normal, plane.offset
     R1 = _rotation_between(n, np.array([0.0, 0.0, 1.0]))
     if hips_cam is not None:
@@ -87,13 +85,60 @@ def table_points(depth0, mask0, hand_masks, K):
     return geom.unproject_depth(depth0, K, ~grown)
 
 
-def table_plane(depth0, mask0, hand_masks, K, cfg):
-    """The table's plane (:class:`~dexman.geom.RansacPlane`, its normal towards the camera)
-    fitted by RANSAC on :func:`table_points`, or ``None`` with fewer than 50 of them."""
+MAX_PLANES = 4
+"""Planes tried for the table, largest first: in a room the wall behind a table or the floor
+can hold more of the depth than the table itself."""
+
+
+def table_plane(depth0, mask0, hand_masks, K, cfg, notes=None):
+    """The plane the object stands on (:class:`~dexman.geom.RansacPlane`, camera frame, its
+    normal towards the camera), or ``None`` with fewer than 50 :func:`table_points`.
+
+    Up to :data:`MAX_PLANES` planes are fitted by RANSAC, each on the points the ones before
+    left. The table is the one that has the object's points of the first frame (``mask0``)
+    above it and nearest: a wall behind the object has them in front of it by the depth
+    between them, a floor far above it, a surface in front of the object (a torso) behind
+    it. The object's lowest points (the 2nd percentile of their height above a plane) are
+    within a few centimetres of its table when it rests there. When no plane has the object
+    above it (no object points), the largest plane is taken and ``notes`` says so."""
     pts = table_points(depth0, mask0, hand_masks, K)
     if len(pts) < 50:
         return None
-    return geom.fit_plane_ransac(pts, cfg.table_threshold, seed=cfg.seed)
+    obj = geom.unproject_depth(depth0, K, mask0)
+    planes, rest = [], pts
+    for k in range(MAX_PLANES):
+        if len(rest) < 50:
+            break
+        plane = geom.fit_plane_ransac(rest, cfg.table_threshold, seed=cfg.seed + k)
+        if plane.inliers.sum() < max(50, 0.02 * len(pts)):
+            break
+        planes.append(plane)
+        rest = rest[~plane.inliers]
+    best, best_low = None, np.inf
+    for plane in planes if len(obj) >= 10 else []:
+        height = obj @ plane.normal + plane.offset
+        above = (height > -2 * cfg.table_threshold).mean()
+        low = float(np.percentile(height, 2))
+        if above >= 0.9 and low < best_low:
+            best, best_low = plane, low
+    if best is None:
+        if notes is not None:
+            notes.append("table: no plane found under the object; the largest one taken")
+        return planes[0]
+    if best is not planes[0] and notes is not None:
+        notes.append(
+            f"table: the plane under the object, the {_ordinal(planes.index(best))} largest "
+            f"(the largest has the object {_object_offset(obj, planes[0]):.2f} m from it)"
+        )
+    return best
+
+
+def _ordinal(i: int) -> str:
+    return ("2nd", "3rd")[i - 1] if i <= 2 else f"{i + 1}th"
+
+
+def _object_offset(obj, plane) -> float:
+    return float(np.median(obj @ plane.normal + plane.offset))
 
 
 def scene_axes(depth0, mask0, hand_masks, demo, cfg):

@@ -11,6 +11,7 @@ from dexman.errors import InvalidInputError
 __all__ = [
     "FINGER_RADIUS",
     "align_depth_chunks",
+    "depth_lag",
     "disparity_to_depth",
     "hand_depth_scale",
     "place_hands_on_depth",
@@ -18,6 +19,68 @@ __all__ = [
 
 FINGER_RADIUS = 0.009
 """Half a finger's thickness, metres: keypoints are joint centres, depth sees the skin."""
+
+
+MIN_LAG_GAIN = 0.05
+"""How much better (in the share of depth edges on colour edges) a lag must fit than none
+before the depth is re-paired: a still or synchronised recording scores alike at every lag."""
+
+
+def depth_lag(
+    gray: np.ndarray, depth: np.ndarray, max_lag: int = 3, min_edges: int = 2000
+) -> tuple[int, dict[int, float]]:
+    """The frames by which a recording's depth stream lags its colour stream: depth image
+    ``k + lag`` shows the scene of colour frame ``k``.
+
+    RGB-D cameras stream colour and depth separately, and a recorder that pairs them by
+    arrival can pair a depth image with a colour frame taken a frame or two earlier or later;
+    while the hand moves, its depth is then where it was, not where it is seen. Each lag is
+    scored by how well the depth's discontinuities (a jump of more than 5 cm between
+    neighbouring pixels) fall on the colour frame's edges (Canny, within 2 pixels), over the
+    pixels that move (where colour frames ``k − 1`` and ``k + 1`` differ): the static scene
+    agrees at every lag and would drown the moving part.
+
+    Args:
+        gray: ``(T, H, W)`` uint8 colour frames in grey.
+        depth: ``(T, H, W)`` metres, 0 where missing.
+        max_lag: the largest lag tried either way, frames.
+        min_edges: moving depth-edge pixels (summed over frames) needed to judge; below it
+            (a still recording) the lag is 0.
+
+    Returns:
+        ``(lag, scores)``: the lag, 0 unless it fits by :data:`MIN_LAG_GAIN` better than none,
+        and each lag's share of moving depth edges on colour edges.
+    """
+    import cv2
+
+    T = len(gray)
+    if T < 3 or depth.shape[0] != T:
+        return 0, {}
+    k3, k5 = np.ones((3, 3), np.uint8), np.ones((5, 5), np.uint8)
+    edges = []
+    for d in depth:
+        d32 = d.astype(np.float32)
+        ok = cv2.erode((d > 0).astype(np.uint8), k3) > 0
+        edges.append((cv2.dilate(d32, k3) - cv2.erode(d32, k3) > 0.05) & ok)
+    hits = {L: 0 for L in range(-max_lag, max_lag + 1)}
+    totals = dict.fromkeys(hits, 0)
+    for k in range(1, T - 1):
+        moving = cv2.absdiff(gray[k - 1], gray[k + 1]) > 25
+        if moving.sum() < 50:
+            continue
+        moving = cv2.dilate(moving.astype(np.uint8), np.ones((15, 15), np.uint8)) > 0
+        near = cv2.dilate((cv2.Canny(gray[k], 50, 150) > 0).astype(np.uint8), k5) > 0
+        for L in hits:
+            if not 0 <= k + L < T:
+                continue
+            e = edges[k + L] & moving
+            hits[L] += int(near[e].sum())
+            totals[L] += int(e.sum())
+    scores = {L: hits[L] / totals[L] for L in hits if totals[L] >= min_edges}
+    if 0 not in scores:
+        return 0, scores
+    best = max(scores, key=scores.get)
+    return (best if scores[best] >= scores[0] + MIN_LAG_GAIN else 0), scores
 
 
 def align_depth_chunks(

@@ -60,6 +60,10 @@ class PerceptionConfig:
     """The masks estimator's weights: a folder or hub id (default: its own)."""
     device: str = "cpu"
     """Where the estimators run (a torch device)."""
+    depth_lag: int | None = None
+    """Frames by which the depth stream lags the colour stream (depth image ``k + lag`` shows
+    colour frame ``k``); ``None`` estimates it from the recording
+    (:func:`~dexman.perception.depth.depth_lag`). Frames left without a partner are dropped."""
 
     def __post_init__(self) -> None:
         if self.method not in ("ours", "tracks", "refine"):
@@ -68,6 +72,10 @@ class PerceptionConfig:
             raise InvalidInputError("kabsch_threshold and icp_distance: metres in (0, 1)")
         if not self.scales or min(self.scales) <= 0:
             raise InvalidInputError(f"scales: positive, got {self.scales}")
+        if self.depth_lag is not None and not (
+            isinstance(self.depth_lag, int) and not isinstance(self.depth_lag, bool)
+        ):
+            raise InvalidInputError(f"depth_lag: None or whole frames, got {self.depth_lag!r}")
         for k in ("hands", "depth", "masks", "device"):
             if not (isinstance(getattr(self, k), str) and getattr(self, k)):
                 raise InvalidInputError(f"{k}: an estimator name, got {getattr(self, k)!r}")
