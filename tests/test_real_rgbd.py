@@ -91,3 +91,32 @@ def test_the_real_recordings_table_is_under_the_toy():
     assert np.percentile(height, 2) < 0.03 and np.median(height) > 0.03
     # Up is the camera's −y more than its −z: the camera looks down at the table.
     assert -plane.normal[1] > 0.5, plane.normal
+
+
+def test_a_hand_of_the_wrong_size_is_sized_and_placed_on_the_depth():
+    """PnP of a canonical hand 10 % smaller than the person's puts it 10 % nearer; the depth
+    gives the size once, and the per-frame correction after it is the detection's own error."""
+    from dexman.perception.depth import FINGER_RADIUS, place_hands_on_depth
+
+    rng = np.random.default_rng(1)
+    K = np.array([[500.0, 0, 160], [0, 500.0, 120], [0, 0, 1]])
+    T, H, W = 12, 240, 320
+    shape = rng.normal(0, 0.04, (21, 3))
+    true = np.full((T, 2, 21, 3), np.nan)
+    valid = np.zeros((T, 2), bool)
+    valid[:, 1] = True
+    depth = np.full((T, H, W), 2.0)
+    jitter = rng.normal(0, 0.004, T)  # the detector's own per-frame error in distance
+    for t in range(T):
+        true[t, 1] = shape + np.array([0.05 * np.sin(t), 0.02, 1.0 + 0.02 * t])
+        uvw = true[t, 1] @ K.T
+        u, v = (uvw[:, :2] / uvw[:, 2:]).round().astype(int).T
+        for j in range(21):
+            depth[t, v[j] - 1 : v[j] + 2, u[j] - 1 : u[j] + 2] = true[t, 1, j, 2] - FINGER_RADIUS
+    seen = true * 0.9 * (1 + jitter)[:, None, None, None]  # same image, wrong size and distance
+    placed, corr, scales = place_hands_on_depth(seen, valid, depth, K)
+    assert scales[0] == 1.0 and scales[1] == pytest.approx(1 / 0.9, rel=0.01)
+    assert np.isnan(corr[:, 0]).all() and np.isfinite(corr[:, 1]).all()
+    assert np.median(np.abs(corr[:, 1])) < 0.01
+    err = np.linalg.norm(placed[:, 1] - true[:, 1], axis=-1)
+    assert np.median(err) < 0.01, np.median(err)

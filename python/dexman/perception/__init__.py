@@ -224,6 +224,7 @@ def perceive(
     t0 = time.perf_counter()
     frames = demo.read_frames()
     gray = np.stack([cv2.cvtColor(f, cv2.COLOR_RGB2GRAY) for f in frames])
+    hand_correction = None
     sensor = demo.depth() if cfg.depth in ("auto", "sidecar") else None
     sensor, keep, lag_note = _pair_depth(gray, sensor, cfg)
     if lag_note:
@@ -268,13 +269,23 @@ def perceive(
         notes.append(f"depth: {prov['depth']}")
     if prov["hands"] != "hands.npz" and not relative:
         # An RGB hand estimator places hands by their apparent size; the depth measures them.
-        hands, shift = place_hands_on_depth(hands, hand_valid, depth, demo.K)
+        hands, shift, sizes = place_hands_on_depth(hands, hand_valid, depth, demo.K)
+        hand_correction = shift
         moved = np.isfinite(shift)
         if moved.any():
-            prov["hands"] += ", placed on the depth"
+            sized = ", ".join(
+                f"the {side} ×{sizes[h]:.3f}" for h, side in enumerate(("left", "right"))
+                if moved[:, h].any()
+            )  # fmt: skip
+            corr = np.abs(shift[moved]) * 100
+            prov["hands"] += (
+                f", sized and placed on the depth: hands {sized} MediaPipe's; per-frame "
+                f"correction after it median {np.median(corr):.1f} cm, 90th percentile "
+                f"{np.percentile(corr, 90):.1f} cm (track: hand_correction)"
+            )
             notes.append(
-                f"hands: placed on the depth in {moved.sum()} of {hand_valid.sum()} "
-                f"detections (median {np.median(np.abs(shift[moved])) * 100:.1f} cm)"
+                f"hands: sized and placed on the depth in {moved.sum()} of {hand_valid.sum()} "
+                f"detections ({sized}; median correction {np.median(corr):.1f} cm)"
             )
     rescale = cfg.rescale_by_hand if cfg.rescale_by_hand is not None else kind == "chunks"
     if rescale and hand_masks is not None:
@@ -376,4 +387,5 @@ def perceive(
         masks.astype(bool),
         prov,
         None if keep is None or keep[0] == 0 else keep / demo.fps,
+        hand_correction,
     )

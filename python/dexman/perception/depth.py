@@ -238,6 +238,11 @@ def disparity_to_depth(
     return depth, (a, b)
 
 
+HAND_SCALES = (0.7, 1.4)
+"""The range of a person's hand size relative to MediaPipe's metric hand (an adult's is within
+it); a fit outside it says more of the intrinsics or the depth than of the hand."""
+
+
 def place_hands_on_depth(
     hands: np.ndarray,
     valid: np.ndarray,
@@ -245,33 +250,46 @@ def place_hands_on_depth(
     K: np.ndarray,
     agree: float = 0.015,
     min_keypoints: int = 5,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Moves each detected hand along its viewing ray onto the metric depth: an RGB hand
-    estimator's hand is metric in shape but its distance comes from its apparent size, often
-    centimetres off, while an RGB-D recording measures it.
+    min_detections: int = 3,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Puts each detected hand on the metric depth: first its size, then its distance.
 
-    Per frame and hand, each keypoint's offset ``depth(pixel) + FINGER_RADIUS − z`` is taken
-    at its pixel; the median of the offsets, refined as the median of those within ``agree``
-    metres of it (keypoints hidden by the object or by the hand itself see a nearer surface),
-    moves the hand when at least ``min_keypoints`` agree. The hand is translated along the ray
-    through its centroid, so its image does not move.
+    An RGB hand estimator's hand is metric in shape but of a canonical size (MediaPipe's world
+    landmarks are an average hand's), and PnP places it at the distance where that size has
+    the seen size: a person's hand 10 % larger than the canonical one comes out 10 % nearer
+    than it is, ~10 cm at a metre. An RGB-D recording measures the distance, and a person's
+    hand keeps its size, so:
+
+    1. Per detection, each keypoint's ratio ``(depth(pixel) + FINGER_RADIUS) / z`` at its
+       pixel; the median of the ratios within ``agree`` metres (in depth) of the median
+       (keypoints hidden by the object or by the hand itself see a nearer surface) when at
+       least ``min_keypoints`` agree. The hand's scale is the median of its detections'
+       ratios (with at least ``min_detections`` of them, else 1), clipped to
+       :data:`HAND_SCALES`; the hand is scaled by it about the camera centre, which leaves its
+       image unchanged.
+    2. Per detection, the remaining offset ``depth + FINGER_RADIUS − z`` (median of the
+       agreeing keypoints, as above) moves the hand along the ray through its centroid: this
+       per-frame correction is what the detection and the depth still disagree by.
 
     Args:
         hands: ``(T, 2, 21, 3)`` camera frame, metres; ``valid (T, 2)``.
         depth: ``(T, H, W)`` metres, 0 where missing; ``K (3, 3)``.
 
     Returns:
-        The moved hands ``(T, 2, 21, 3)`` and the applied offsets ``(T, 2)`` along camera z
-        (metres; NaN where a hand was not moved).
+        The placed hands ``(T, 2, 21, 3)``, the per-frame corrections ``(T, 2)`` along camera
+        z after the scale (metres; NaN where a hand was not moved) and the scales ``(2,)``
+        (left, right; 1 where a hand was not scaled).
     """
     out = np.array(hands, np.float64, copy=True)
     shift = np.full(valid.shape, np.nan)
+    scales = np.ones(2)
     _, H, W = depth.shape
-    for t, h in zip(*np.nonzero(valid), strict=True):
-        kp = out[t, h]
+
+    def agreeing(kp, t):
+        """``(depth + radius, z)`` of the keypoints that agree, or None."""
         uvw = kp @ np.asarray(K).T
         if not (np.isfinite(uvw).all() and (uvw[:, 2] > 0).all()):
-            continue
+            return None
         u = np.round(uvw[:, 0] / uvw[:, 2]).astype(int)
         v = np.round(uvw[:, 1] / uvw[:, 2]).astype(int)
         inside = (u >= 0) & (u < W) & (v >= 0) & (v < H)
@@ -279,13 +297,28 @@ def place_hands_on_depth(
         d[inside] = depth[t, v[inside], u[inside]]
         seen = d > 0
         if seen.sum() < min_keypoints:
-            continue
+            return None
         off = d[seen] + FINGER_RADIUS - kp[seen, 2]
         near = np.abs(off - np.median(off)) <= agree
         if near.sum() < min_keypoints:
+            return None
+        return d[seen][near] + FINGER_RADIUS, kp[seen, 2][near]
+
+    for h in range(2):
+        ratios = []
+        for t in np.flatnonzero(valid[:, h]):
+            got = agreeing(out[t, h], t)
+            if got is not None:
+                ratios.append(float(np.median(got[0] / got[1])))
+        if len(ratios) >= min_detections:
+            scales[h] = float(np.clip(np.median(ratios), *HAND_SCALES))
+            out[:, h] *= scales[h]
+    for t, h in zip(*np.nonzero(valid), strict=True):
+        got = agreeing(out[t, h], t)
+        if got is None:
             continue
-        dz = float(np.median(off[near]))
-        c = kp.mean(axis=0)
-        out[t, h] = kp + dz * c / c[2]
+        dz = float(np.median(got[0] - got[1]))
+        c = out[t, h].mean(axis=0)
+        out[t, h] = out[t, h] + dz * c / c[2]
         shift[t, h] = dz
-    return out, shift
+    return out, shift, scales

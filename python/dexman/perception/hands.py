@@ -6,7 +6,17 @@ import numpy as np
 
 from dexman.errors import DexmanError
 
-__all__ = ["detect_body", "detect_hands"]
+__all__ = ["BONES", "detect_body", "detect_hands", "skeleton_length"]
+
+
+BONES = tuple((0 if j % 4 == 1 else j - 1, j) for j in range(1, 21))
+"""The 20 bones of MediaPipe's 21-keypoint hand: each finger from the wrist (0) out."""
+
+
+def skeleton_length(X: np.ndarray) -> np.ndarray:
+    """The summed bone lengths of hands ``(..., 21, 3)``: ``(...)``, in their units."""
+    a, b = np.array(BONES).T
+    return np.linalg.norm(X[..., b, :] - X[..., a, :], axis=-1).sum(axis=-1)
 
 
 def detect_hands(frames, K: np.ndarray, *, mirrored: bool = False) -> tuple[np.ndarray, np.ndarray]:
@@ -14,9 +24,14 @@ def detect_hands(frames, K: np.ndarray, *, mirrored: bool = False) -> tuple[np.n
     frame: ``(keypoints (T, 2, 21, 3) metres, valid (T, 2))``, hands (left, right).
 
     MediaPipe's world landmarks are metric but centred on the hand; solving PnP of them against
-    the image landmarks with ``K`` places them in the camera frame. MediaPipe labels
-    handedness as if the image were mirrored (a selfie view), so for ordinary footage its
-    "Left" is the person's right hand; pass ``mirrored=True`` for selfie footage.
+    the image landmarks with ``K`` places them in the camera frame. Their size is its estimate
+    per frame, and it wanders: a hand seen from its back while it grasps comes out up to a fifth
+    smaller, and PnP then puts it a fifth nearer. A person's hand keeps its size, so each
+    frame's world hand is first scaled to the median :func:`skeleton_length` of that hand over
+    the clip (the person's true size is the depth's to tell:
+    :func:`~dexman.perception.depth.place_hands_on_depth`). MediaPipe labels handedness as if
+    the image were mirrored (a selfie view), so for ordinary footage its "Left" is the
+    person's right hand; pass ``mirrored=True`` for selfie footage.
 
     Raises:
         DexmanError: MediaPipe is not installed (``pip install dexman[mediapipe]``).
@@ -30,34 +45,43 @@ def detect_hands(frames, K: np.ndarray, *, mirrored: bool = False) -> tuple[np.n
         ) from exc
     import cv2
 
-    out, valid = [], []
+    T = len(frames)
+    found: list[tuple[int, int, np.ndarray, np.ndarray]] = []  # frame, side, image, world
     with mp.solutions.hands.Hands(
         static_image_mode=False, max_num_hands=2, model_complexity=1, min_detection_confidence=0.5
     ) as hands:
-        for img in frames:
+        for t, img in enumerate(frames):
             h, w = img.shape[:2]
-            kp = np.full((2, 21, 3), np.nan)
-            ok = np.zeros(2, bool)
             res = hands.process(np.ascontiguousarray(img))
+            sides = set()
             for lm2, lm3, hd in zip(
                 res.multi_hand_landmarks or [],
                 res.multi_hand_world_landmarks or [],
                 res.multi_handedness or [],
                 strict=False,
             ):
-                label = hd.classification[0].label
-                side = 0 if (label == "Left") == mirrored else 1
+                side = 0 if (hd.classification[0].label == "Left") == mirrored else 1
+                if side in sides:
+                    continue
+                sides.add(side)
                 uv = np.array([[p.x * w, p.y * h] for p in lm2.landmark])
                 X = np.array([[p.x, p.y, p.z] for p in lm3.landmark])
-                good, rvec, tvec = cv2.solvePnP(X, uv, K, None, flags=cv2.SOLVEPNP_SQPNP)
-                if not good or tvec[2, 0] <= 0 or ok[side]:
-                    continue
-                R, _ = cv2.Rodrigues(rvec)
-                kp[side] = X @ R.T + tvec[:, 0]
-                ok[side] = True
-            out.append(kp)
-            valid.append(ok)
-    return np.array(out), np.array(valid)
+                found.append((t, side, uv, X))
+    size = {
+        side: float(np.median([skeleton_length(X) for _, s, _, X in found if s == side]))
+        for side in {f[1] for f in found}
+    }
+    kp = np.full((T, 2, 21, 3), np.nan)
+    valid = np.zeros((T, 2), bool)
+    for t, side, uv, X in found:
+        X = X * (size[side] / max(float(skeleton_length(X)), 1e-9))
+        good, rvec, tvec = cv2.solvePnP(X, uv, K, None, flags=cv2.SOLVEPNP_SQPNP)
+        if not good or tvec[2, 0] <= 0:
+            continue
+        R, _ = cv2.Rodrigues(rvec)
+        kp[t, side] = X @ R.T + tvec[:, 0]
+        valid[t, side] = True
+    return kp, valid
 
 
 def detect_body(frames, K: np.ndarray, max_frames: int = 15):

@@ -126,6 +126,10 @@ class HandObjectTrack:
     source_times: np.ndarray | None = None
     """``(T,)`` seconds of the original recording at each frame, once the track was cut or
     resampled (None: frame ``k`` is at ``k / fps``)."""
+    hand_correction: np.ndarray | None = None
+    """``(T, 2)`` metres along camera z: how far each detected hand was moved onto the depth
+    after its size was fitted (:func:`~dexman.perception.depth.place_hands_on_depth`); NaN
+    where it was not moved, None when the hands were not placed (a sidecar, or no depth)."""
 
     @property
     def num_frames(self) -> int:
@@ -177,8 +181,9 @@ class HandObjectTrack:
         if self.masks is not None:
             meta["mask_shape"] = list(self.masks.shape)
             arrays["masks_packed"] = np.packbits(self.masks, axis=-1)
-        if self.source_times is not None:
-            arrays["source_times"] = self.source_times
+        for k in ("source_times", "hand_correction"):
+            if getattr(self, k) is not None:
+                arrays[k] = getattr(self, k)
         _artifacts.save(directory, "track", meta, arrays)
 
     @classmethod
@@ -203,6 +208,7 @@ class HandObjectTrack:
                 _unpack_masks(z, meta),
                 meta.get("provenance", {}),
                 z.get("source_times"),
+                z.get("hand_correction"),
             )
         except KeyError as exc:
             raise InvalidInputError(f"{directory}: not a saved HandObjectTrack (no {exc})") from exc
@@ -225,6 +231,9 @@ class HandObjectTrack:
             confidence=self.confidence[sl].copy(),
             masks=None if self.masks is None else self.masks[sl].copy(),
             source_times=np.array(self.times[sl], np.float64),
+            hand_correction=None
+            if self.hand_correction is None
+            else self.hand_correction[sl].copy(),
             notes=list(self.notes),
             timings=dict(self.timings),
             provenance=dict(self.provenance),
@@ -238,9 +247,9 @@ class HandObjectTrack:
         are linear in time, object rotations are slerped (the shorter arc between the
         (w, x, y, z) quaternions, i.e. ``R0 exp(a log(R0ᵀ R1))``); a hand is missing (NaN,
         invalid) when it is missing in either of the two, so no detection is made up across a
-        gap. ``pose_valid``, ``confidence`` and ``masks`` are the nearest source frame's. A
-        frame that falls on a source frame is that frame exactly. The same rate returns an
-        unchanged copy. ``provenance["rate"]`` and a note say what was done.
+        gap. ``pose_valid``, ``confidence``, ``masks`` and ``hand_correction`` are the nearest
+        source frame's. A frame that falls on a source frame is that frame exactly. The same
+        rate returns an unchanged copy. ``provenance["rate"]`` and a note say what was done.
 
         Raises:
             InvalidInputError: ``fps`` is not a positive finite number.
@@ -282,6 +291,8 @@ class HandObjectTrack:
         out.pose_valid = self.pose_valid[near].copy()
         out.confidence = self.confidence[near].copy()
         out.masks = None if self.masks is None else self.masks[near]
+        if self.hand_correction is not None:
+            out.hand_correction = np.where(valid, self.hand_correction[near], np.nan)
         out.source_times = self.times[0] + np.arange(m) / fps
         out.fps = fps
         how = (
