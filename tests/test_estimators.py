@@ -211,6 +211,7 @@ def test_provenance_names_every_source(tmp_path):
         "hands": "hands.npz",
         "masks": "masks/",
         "hand_masks": "hand_masks/",
+        "person": "none",
         "depth": "depth/",
         "mesh": "object.obj",
         "object_poses": "tracked (ours: point tracks, RANSAC Kabsch, ICP)",
@@ -278,7 +279,7 @@ def test_an_rgb_hand_estimators_hands_are_placed_on_the_depth(tmp_path):
         tr = perception.perceive(load_demo(p), perception.PerceptionConfig(hands="from-colour"))
     finally:
         estimators._REGISTRY["hands"].pop("from-colour")
-    assert tr.provenance["hands"] == "from-colour, placed on the depth"
+    assert tr.provenance["hands"].startswith("from-colour, sized and placed on the depth: ")
     true = np.load(p / "truth.npz")["hands_cam"]
     ok = tr.hand_valid & valid
     before = np.abs(biased[ok][..., 2] - true[ok][..., 2]).mean()

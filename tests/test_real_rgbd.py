@@ -4,6 +4,9 @@ person out of the object's mask, and the track of ``../shared/assets/real_rgbd/t
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -120,3 +123,66 @@ def test_a_hand_of_the_wrong_size_is_sized_and_placed_on_the_depth():
     assert np.median(np.abs(corr[:, 1])) < 0.01
     err = np.linalg.norm(placed[:, 1] - true[:, 1], axis=-1)
     assert np.median(err) < 0.01, np.median(err)
+
+
+POLYGONS = Path(__file__).parent / "fixtures" / "task_3_masks.json"
+
+
+def _polygon(points, shape=(480, 640)) -> np.ndarray:
+    m = np.zeros(shape, np.uint8)
+    cv2.fillPoly(m, [np.array(points, np.int32)], 1)
+    return m > 0
+
+
+@pytest.fixture(scope="module")
+def real_track():
+    pytest.importorskip("mediapipe")
+    if not REAL_RGBD.is_dir():
+        pytest.skip(f"needs {REAL_RGBD}")
+    from dexman import perception
+
+    return perception.perceive(load_demo(REAL_RGBD))
+
+
+def _frame(track, k: int) -> int:
+    """The track's frame at colour frame ``k`` of the 10 fps recording."""
+    i = int(np.argmin(np.abs(track.times - k / 10.0)))
+    assert abs(track.times[i] - k / 10.0) < 1e-6
+    return i
+
+
+@needs_real
+def test_the_toys_mask_leaves_the_person_out(real_track):
+    drawn = json.loads(POLYGONS.read_text())["frames"]
+    for k, shapes in drawn.items():
+        if "toy" not in shapes:
+            continue
+        m = real_track.masks[_frame(real_track, int(k))]
+        toy = _polygon(shapes["toy"])
+        assert (m & toy).sum() / (m | toy).sum() > 0.55, k
+        if "person" in shapes:
+            assert (m & _polygon(shapes["person"])).sum() < 0.05 * m.sum(), k
+
+
+@needs_real
+def test_the_real_toy_has_its_size_and_its_track_follows_the_lift_into_the_bin(real_track):
+    tr = real_track
+    assert 0.10 <= np.ptp(tr.vertices, axis=0).max() <= 0.25
+    assert tr.pose_valid.mean() >= 0.8
+    z = tr.object_poses[:, 2, 3] - tr.object_poses[0, 2, 3]
+    assert z.max() > 0.08
+    # It ends in the bin: lower than at the top of the lift, its centre seen inside the bin.
+    assert z[-1] < z.max() - 0.1
+    c = tr.T_cam_obj[-1, :3, 3] @ tr.K.T
+    u, v = (c[:2] / c[2]).round().astype(int)
+    assert _polygon(json.loads(POLYGONS.read_text())["frames"]["34"]["bin"])[v, u]
+
+
+@needs_real
+def test_the_real_hand_is_on_the_depth_within_3_cm(real_track):
+    corr = real_track.hand_correction
+    moved = np.isfinite(corr)
+    assert moved.sum() > 20
+    assert np.median(np.abs(corr[moved])) < 0.03
+    assert "sized and placed on the depth" in real_track.provenance["hands"]
+    assert "1 frame behind" in real_track.provenance["depth"]

@@ -48,6 +48,7 @@ from dexman.perception.depth import (
 )
 from dexman.perception.hands import detect_body, detect_hands
 from dexman.perception.masks import box_mask, propagate_mask
+from dexman.perception.person import PersonMasks
 from dexman.perception.pose import initial_pose, track_poses
 from dexman.perception.reconstruct import reconstruct_object
 from dexman.perception.track import HandObjectTrack, PerceptionConfig
@@ -56,6 +57,7 @@ from dexman.sources import Demo, MocapDemo
 __all__ = [
     "HandObjectTrack",
     "PerceptionConfig",
+    "PersonMasks",
     "align_depth_chunks",
     "align_scene",
     "box_mask",
@@ -87,11 +89,12 @@ def _hands(demo, frames, cfg):
     return kp, valid, getattr(est, "source", name)
 
 
-def _masks(demo, frames, cfg, depth):
+def _masks(demo, frames, cfg, depth, person=None):
     """``((T, H, W) bool masks, provenance)`` by ``cfg.masks``: a full ``masks/`` is used as it
     is unless an estimator is named; otherwise its first mask (or ``box.json`` by GrabCut)
-    prompts the tracker, which is also given the recording's ``depth`` (or None) if it takes
-    one."""
+    prompts the tracker, which is also given the recording's ``depth`` (or None) and the
+    ``person`` (:class:`PersonMasks` or None) if it takes them; an estimator that does not
+    take the person has it taken out of its masks afterwards."""
     given = demo.masks()
     if cfg.masks in ("auto", "sidecar") and given is not None and len(given) > 1:
         return given, "masks/"
@@ -107,10 +110,21 @@ def _masks(demo, frames, cfg, depth):
         )
     name = "grabcut" if cfg.masks in ("auto", "sidecar") else cfg.masks
     est = estimators.create("masks", name, cfg.mask_model, cfg.device)
-    takes_depth = depth is not None and "depth" in inspect.signature(est).parameters
-    masks = np.asarray(est(frames, first, depth=depth) if takes_depth else est(frames, first), bool)
+    params = inspect.signature(est).parameters
+    kwargs = {}
+    if depth is not None and "depth" in params:
+        kwargs["depth"] = depth
+    if person is not None and "person" in params:
+        kwargs["person"] = person
+    masks = np.asarray(est(frames, first, **kwargs), bool)
     if masks.shape != (demo.num_frames, demo.height, demo.width):
         raise DemoError(f"{demo.path}: the masks estimator {name} gave shape {masks.shape}")
+    if person is not None and "person" not in kwargs:
+        import cv2
+
+        core = np.ones((5, 5), np.uint8)
+        for t in range(len(masks)):
+            masks[t] &= ~person(t, cv2.erode(masks[t].astype(np.uint8), core) > 0)
     return masks, f"{getattr(est, 'source', name)}: propagated from {prompt}"
 
 
@@ -241,13 +255,28 @@ def perceive(
     say(f"hands: {hand_valid.any(axis=1).mean():.0%} of frames")
     # Masks.
     t0 = time.perf_counter()
-    masks, prov["masks"] = _masks(demo, frames, cfg, sensor)
-    if prov["masks"] != "masks/":
-        notes.append(f"masks: {prov['masks']}")
     hand_masks = demo.masks("hand_masks")
     if hand_masks is not None and len(hand_masks) != demo.num_frames:
         hand_masks = None
     prov["hand_masks"] = "hand_masks/" if hand_masks is not None else "none"
+    person = None
+    if cfg.person == "auto" and hand_masks is None and sensor is not None:
+        person = PersonMasks(sensor, hands, hand_valid, demo.K)
+    masks, prov["masks"] = _masks(demo, frames, cfg, sensor, person)
+    if prov["masks"] != "masks/":
+        notes.append(f"masks: {prov['masks']}")
+    else:
+        person = None
+    prov["person"] = "none"
+    if person is not None:
+        # The person is what the object's mask, the fusion and the table leave out.
+        hand_masks = person.masks
+        prov["person"] = (
+            "the hands' keypoints and the depth's foreground joined to the forearms or the "
+            "image border, taken out of the object's masks"
+        )
+        share = person.masks.any(axis=(1, 2)).mean()
+        notes.append(f"person: found in {share:.0%} of frames and kept out of the object's masks")
     if keep is not None:  # frames without a depth partner go now that the masks are made
         frames, gray, hands, hand_valid, masks = (
             a[keep] for a in (frames, gray, hands, hand_valid, masks)

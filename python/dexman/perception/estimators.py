@@ -7,7 +7,10 @@ Each kind has a registry of factories (:func:`register`, :func:`create`, :func:`
 * ``depth`` — ``estimator(frames)`` → :class:`DepthEstimate`. Built in: ``"depth-anything"``,
   Depth Anything V2 (or any ``transformers`` depth-estimation model).
 * ``masks`` — ``estimator(frames, first_mask (H, W) bool)`` → ``(T, H, W)`` bool; one that
-  takes a ``depth`` keyword is also given the metric depth ``(T, H, W)`` when the demo has it.
+  takes a ``depth`` keyword is also given the metric depth ``(T, H, W)`` when the demo has it,
+  and one that takes ``person`` the person's masks as they are found
+  (:class:`~dexman.perception.person.PersonMasks`, called with the frame and the pixels known
+  to be the object's).
   Built in: ``"grabcut"`` (point tracks and GrabCut, offline) and ``"sam2"`` (SAM2 video
   segmentation through ``transformers``).
 
@@ -122,14 +125,18 @@ class GrabCutMasks:
             raise DexmanError("masks estimator grabcut: takes no model")
 
     def __call__(
-        self, frames: np.ndarray, first_mask: np.ndarray, depth: np.ndarray | None = None
+        self,
+        frames: np.ndarray,
+        first_mask: np.ndarray,
+        depth: np.ndarray | None = None,
+        person=None,
     ) -> np.ndarray:
         import cv2
 
         from dexman.perception.masks import propagate_mask
 
         gray = np.stack([cv2.cvtColor(f, cv2.COLOR_RGB2GRAY) for f in frames])
-        return propagate_mask(gray, first_mask, frames, depth)
+        return propagate_mask(gray, first_mask, frames, depth, person)
 
 
 def _transformers(what: str):

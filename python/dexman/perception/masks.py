@@ -30,9 +30,17 @@ def propagate_mask(
     first: np.ndarray,
     frames_rgb: np.ndarray,
     depth: np.ndarray | None = None,
+    person=None,
 ) -> np.ndarray:
     """Object masks ``(T, H, W)`` from the first frame's: each mask is the previous one moved
     by the similarity transform of LK-tracked points inside it, then refined by GrabCut.
+
+    With ``person`` (a :class:`~dexman.perception.person.PersonMasks`), each frame's person is
+    found with the moved mask kept out of it (all but the hand drawn from its keypoints) and is
+    background for GrabCut, certain away from the object and on the hand, probable beside it
+    (where the object's newly seen side joins the arm in depth, its colour decides): the
+    person's hand on the object has the object's depth where they touch,
+    and its colour joins the object's colour model once a mask holds it.
 
     With ``depth (T, H, W)`` metres, pixels nearer than the previous mask's 5th-percentile
     depth less :data:`OCCLUDER_MARGIN` are background for GrabCut: a hand over the object
@@ -42,8 +50,10 @@ def propagate_mask(
 
     T = len(frames_gray)
     masks = np.zeros((T, *first.shape), bool)
-    masks[0] = first
     kernel = np.ones((5, 5), np.uint8)
+    masks[0] = first
+    if person is not None:
+        masks[0] &= ~person(0, first)
     for i in range(1, T):
         prev = masks[i - 1]
         pts = cv2.goodFeaturesToTrack(frames_gray[i - 1], 200, 0.01, 3, mask=prev.astype(np.uint8))
@@ -72,14 +82,28 @@ def propagate_mask(
         gc[front & grown] = cv2.GC_BGD
         core &= ~front
         warped = warped & ~front
+        who = hard = np.zeros(prev.shape, bool)
+        if person is not None:
+            # The person is background for certain away from the object and on the hand drawn
+            # from its keypoints; beside the object it is probable background, and GrabCut's
+            # colours decide there (the object's newly seen side joins the arm in depth).
+            who = person(i, warped)
+            beside = cv2.dilate(warped.astype(np.uint8), kernel, iterations=3) > 0
+            hard = who & (~beside | person.hand(i))
+            gc[who] = cv2.GC_PR_BGD
+            gc[hard] = cv2.GC_BGD
+            core &= ~who
+            warped &= ~hard
         if core.sum() > 10 and (~grown).sum() > 10:
             bgd, fgd = np.zeros((1, 65)), np.zeros((1, 65))
             bgr = np.ascontiguousarray(frames_rgb[i][..., ::-1])
             cv2.setRNGSeed(i)  # the same masks on every run (see box_mask)
             cv2.grabCut(bgr, gc, None, bgd, fgd, 2, cv2.GC_INIT_WITH_MASK)
-            masks[i] = (gc == cv2.GC_FGD) | (gc == cv2.GC_PR_FGD)
+            masks[i] = ((gc == cv2.GC_FGD) | (gc == cv2.GC_PR_FGD)) & ~hard
         else:
             masks[i] = warped
+        if person is not None:
+            person.masks[i] &= ~masks[i]
     return masks
 
 

@@ -60,6 +60,9 @@ class ReconstructionConfig:
     symmetry_conflict: float = 0.25
     """Give up the mirror when more than this share of the mirrored points fall where the
     camera saw free space (the object is not symmetric that way)."""
+    max_spread: float = 1.3
+    """Leave a frame out of the fusion when its masked points spread this many times wider
+    than in the median frame (see :func:`_unbled`)."""
     passes: int = 2
     """1: poses from frame-to-model tracking only; 2: then tracked again against the first
     mesh and fused once more."""
@@ -297,6 +300,7 @@ def reconstruct_object(
         valid = conf >= pc.min_fitness
         if valid.sum() < 1:
             raise DemoError("object reconstruction: no frame has a pose that fits the depth")
+        valid, bled = _unbled(depth, masks, K, T_cam_obj, valid, cfg.max_spread)
         seen = _seen_points(depth, masks, K, T_cam_obj, valid)
         verts, faces = _mesh(depth, labels, T_cam_obj, valid, K, seen, table_z, cfg, voxel)
         if p + 1 < cfg.passes:
@@ -327,11 +331,36 @@ def reconstruct_object(
     verts = verts - c
     T_cam_obj = T_cam_obj.copy()
     T_cam_obj[:, :3, 3] += T_cam_obj[:, :3, :3] @ c
+    if bled:
+        notes.append(
+            f"object mesh: {bled} frames left out of the fusion, their masks larger than the "
+            f"object's in the other frames by more than {cfg.max_spread - 1:.0%}"
+        )
     notes.append(
         f"object mesh: reconstructed from depth ({int(valid.sum())} frames fused, "
         f"{voxel * 1000:.1f} mm voxels, {cfg.passes} passes)"
     )
     return Reconstruction(verts, faces, T_cam_obj, conf, voxel, notes)
+
+
+def _unbled(depth, masks, K, T_cam_obj, valid, max_spread):
+    """``(valid frames whose masked points spread no more than max_spread times the valid
+    frames' median spread, how many were left out)``. The spread is the largest extent,
+    object frame, of the points between their 2nd and 98th percentiles: a mask that bleeds
+    onto what the object touches (a bin it is put into, a hand) makes the object look larger
+    in those frames than in the others, and fused, the mesh grows by it."""
+    spread = np.full(len(valid), np.nan)
+    for i in np.flatnonzero(valid):
+        p = geom.unproject_depth(depth[i], K, masks[i])
+        if len(p) < 10:
+            continue
+        Ti = np.linalg.inv(T_cam_obj[i])
+        q = p @ Ti[:3, :3].T + Ti[:3, 3]
+        spread[i] = float(np.ptp(np.percentile(q, [2, 98], axis=0), axis=0).max())
+    if np.isfinite(spread).sum() < 3:
+        return valid, 0
+    wide = np.isfinite(spread) & (spread > max_spread * np.nanmedian(spread))
+    return valid & ~wide, int(wide.sum())
 
 
 def _seen_points(depth, masks, K, T_cam_obj, valid, per_frame: int = 400) -> np.ndarray:

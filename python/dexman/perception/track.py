@@ -60,6 +60,10 @@ class PerceptionConfig:
     """The masks estimator's weights: a folder or hub id (default: its own)."""
     device: str = "cpu"
     """Where the estimators run (a torch device)."""
+    person: str = "auto"
+    """``"auto"``: find the person (hands and arms, :mod:`dexman.perception.person`) in a
+    recording with depth and without ``hand_masks/``, and keep them out of the object's
+    masks, the fusion and the table; ``"off"``: do not."""
     depth_lag: int | None = None
     """Frames by which the depth stream lags the colour stream (depth image ``k + lag`` shows
     colour frame ``k``); ``None`` estimates it from the recording
@@ -72,6 +76,8 @@ class PerceptionConfig:
             raise InvalidInputError("kabsch_threshold and icp_distance: metres in (0, 1)")
         if not self.scales or min(self.scales) <= 0:
             raise InvalidInputError(f"scales: positive, got {self.scales}")
+        if self.person not in ("auto", "off"):
+            raise InvalidInputError(f"person: auto or off, got {self.person!r}")
         if self.depth_lag is not None and not (
             isinstance(self.depth_lag, int) and not isinstance(self.depth_lag, bool)
         ):
@@ -120,7 +126,7 @@ class HandObjectTrack:
     """``(T, height, width)`` bool object masks the poses were fitted to (None for mocap)."""
     provenance: dict[str, str] = field(default_factory=dict)
     """What produced each quantity: ``intrinsics``, ``hands``, ``masks``, ``hand_masks``,
-    ``depth``, ``mesh``, ``object_poses`` and ``body``, each a sidecar's file name or an
+    ``depth``, ``person``, ``mesh``, ``object_poses`` and ``body``, each a sidecar's file name or an
     estimator (with its model); ``window`` (:mod:`dexman.perception.window`) and ``rate``
     (:meth:`resample`) say which part of the recording the track holds and at what rate."""
     source_times: np.ndarray | None = None

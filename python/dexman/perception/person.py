@@ -1,0 +1,135 @@
+"""The person in an RGB-D recording: a mask per frame of the hands, the arms and the body, to
+keep out of the object's mask, the fusion and the tracker.
+
+A recording without hand masks shows the person's hand on the object while it is moved, and
+a mask propagated from the object's first mask by colour takes in the hand and the forearm
+once they touch it (the fused mesh then grows an arm). The person is found without a model's
+weights, from what the recording measures:
+
+* **the hands**, from the hand estimator's keypoints: each bone a capsule of a finger's width
+  (at the depth the keypoint's pixel sees), the palm filled;
+* **the arms and the body**, by depth: the pixels nearer than the static scene behind them
+  (the farthest depth seen at the pixel over the recording, less :data:`FOREGROUND_MARGIN`)
+  form the moving foreground, the person and any object they moved. Less the hands, its
+  connected parts that hold a forearm's seed (the pixels beyond the wrist, away from the
+  fingers) or reach the image's border (where a person standing close leaves the frame) are
+  the person; an object held in the hand is cut from the arm by the hand itself.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from dexman.perception.depth import FINGER_RADIUS
+from dexman.perception.hands import BONES
+
+__all__ = ["FOREGROUND_MARGIN", "PersonMasks", "background_depth", "hand_mask"]
+
+FOREGROUND_MARGIN = 0.04
+"""How much nearer than the static scene a pixel must be to be foreground, metres: above the
+depth's noise at a metre or two, below a forearm's thickness."""
+
+PALM = (0, 1, 5, 9, 13, 17)
+"""The palm's keypoints (wrist, thumb base, the four knuckles)."""
+
+
+def background_depth(depth: np.ndarray, min_seen: int = 3) -> np.ndarray:
+    """``(H, W)`` the static scene's depth: per pixel the second farthest valid depth over the
+    frames (a person passes in front of the scene, never behind it; a person standing in one
+    place for most of the recording still leaves it once; the second, not the farthest, so
+    that one wild reading does not count); 0 where fewer than ``min_seen`` frames measured
+    it."""
+    d = np.where(depth > 0, depth, -np.inf)
+    seen = (depth > 0).sum(axis=0)
+    second = np.sort(d, axis=0)[-2] if len(d) >= 2 else d[0]
+    return np.where(seen >= min_seen, second, 0.0)
+
+
+def hand_mask(uv: np.ndarray, radius_px: float, shape: tuple[int, int]) -> np.ndarray:
+    """``(H, W)`` bool: a hand's 21 image keypoints ``uv (21, 2)`` (pixels) drawn as capsules
+    of ``radius_px`` along its bones, the palm polygon filled."""
+    import cv2
+
+    m = np.zeros(shape, np.uint8)
+    p = np.round(uv).astype(np.int32)
+    r = max(round(float(radius_px)), 1)
+    cv2.fillConvexPoly(m, cv2.convexHull(p[list(PALM)]), 1)
+    for a, b in BONES:
+        cv2.line(m, (int(p[a][0]), int(p[a][1])), (int(p[b][0]), int(p[b][1])), 1, 2 * r)
+    for q in p:
+        cv2.circle(m, (int(q[0]), int(q[1])), r, 1, -1)
+    return m > 0
+
+
+class PersonMasks:
+    """The person's mask of each frame of a recording (module docstring), made on demand and
+    kept: ``finder(t, keep_out)`` returns frame ``t``'s ``(H, W)`` bool mask, ``keep_out``
+    ``(H, W)`` bool the pixels known to be the object's (its mask carried from the frame
+    before), which are never the person's and cut a held object off the arm; ``masks``
+    holds every frame's mask made so far (``(T, H, W)``, False where none was made).
+
+    Args:
+        depth: ``(T, H, W)`` metres, 0 where missing.
+        hands: ``(T, 2, 21, 3)`` camera-frame keypoints, metres; ``valid (T, 2)``.
+        K: ``(3, 3)`` intrinsics.
+        margin: metres added to a finger's half-width when drawing the hands.
+        reach: a frame without a detected hand borrows the nearest detection within this many
+            frames (a hand missed for a frame is still there).
+    """
+
+    def __init__(self, depth, hands, valid, K, margin: float = 0.004, reach: int = 2) -> None:
+        self.depth, self.hands, self.valid = depth, hands, np.asarray(valid, bool)
+        self.K = np.asarray(K, np.float64)
+        self.margin, self.reach = margin, reach
+        self.background = background_depth(depth)
+        T, H, W = depth.shape
+        self.masks = np.zeros((T, H, W), bool)
+        self._border = np.zeros((H, W), bool)
+        self._border[0, :] = self._border[-1, :] = self._border[:, 0] = self._border[:, -1] = True
+
+    def _hands(self, t: int) -> tuple[np.ndarray, np.ndarray]:
+        """Frame ``t``'s hands drawn and their forearms' seeds, ``(H, W)`` bool each."""
+        import cv2
+
+        T, H, W = self.depth.shape
+        have = self.valid.any(axis=1)
+        near = [s for s in range(max(0, t - self.reach), min(T, t + self.reach + 1)) if have[s]]
+        hand = np.zeros((H, W), bool)
+        seeds = np.zeros((H, W), np.uint8)
+        if not near:
+            return hand, seeds > 0
+        src = min(near, key=lambda s: abs(s - t))
+        for h in np.flatnonzero(self.valid[src]):
+            kp = self.hands[src, h]
+            uvw = kp @ self.K.T
+            if not (np.isfinite(uvw).all() and (uvw[:, 2] > 0).all()):
+                continue
+            uv = uvw[:, :2] / uvw[:, 2:]
+            r = (FINGER_RADIUS + self.margin) * self.K[0, 0] / float(np.median(kp[:, 2]))
+            hand |= hand_mask(uv, r, (H, W))
+            axis = uv[0] - uv[9]  # from the middle knuckle to the wrist: up the forearm
+            for f in (0.6, 0.9, 1.2):
+                q = np.round(uv[0] + f * axis).astype(int)
+                if 0 <= q[0] < W and 0 <= q[1] < H:
+                    cv2.circle(seeds, (int(q[0]), int(q[1])), max(int(r), 1), 1, -1)
+        return hand, seeds > 0
+
+    def hand(self, t: int) -> np.ndarray:
+        """``(H, W)`` bool: frame ``t``'s hands drawn from their keypoints."""
+        return self._hands(t)[0]
+
+    def __call__(self, t: int, keep_out: np.ndarray | None = None) -> np.ndarray:
+        import cv2
+
+        d, bg = self.depth[t], self.background
+        fg = (d > 0) & (bg > 0) & (d < bg - FOREGROUND_MARGIN)
+        hand, seeds = self._hands(t)  # the hand wins over keep_out: it is seen in front
+        rest = fg & ~hand
+        if keep_out is not None:
+            rest &= ~keep_out
+        n, lab = cv2.connectedComponents(rest.astype(np.uint8), connectivity=8)
+        keep = np.zeros(n, bool)
+        keep[np.unique(lab[(seeds | self._border) & rest])] = True
+        keep[0] = False
+        self.masks[t] = hand | keep[lab]
+        return self.masks[t]
