@@ -48,7 +48,8 @@ def depth_lag(
             (a still recording) the lag is 0.
 
     Returns:
-        ``(lag, scores)``: the lag, 0 unless it fits by :data:`MIN_LAG_GAIN` better than none,
+        ``(lag, scores)``: the lag, 0 unless it fits by :data:`MIN_LAG_GAIN` better than none
+        and by half that better than the lags either side of it (a peak inside the range),
         and each lag's share of moving depth edges on colour edges.
     """
     import cv2
@@ -80,7 +81,11 @@ def depth_lag(
     if 0 not in scores:
         return 0, scores
     best = max(scores, key=scores.get)
-    return (best if scores[best] >= scores[0] + MIN_LAG_GAIN else 0), scores
+    # A true lag is a peak: the lags beside it fit worse, as 0 does. A score that only grows
+    # towards the ends of the range (noisy depth, a small moving part) is no evidence.
+    beside = [scores.get(best - 1), scores.get(best + 1)]
+    peak = all(b is not None and scores[best] >= b + MIN_LAG_GAIN / 2 for b in beside)
+    return (best if peak and scores[best] >= scores[0] + MIN_LAG_GAIN else 0), scores
 
 
 def align_depth_chunks(
