@@ -37,8 +37,8 @@ def propagate_mask(
 
     With ``person`` (a :class:`~dexman.perception.person.PersonMasks`), each frame's person is
     found with the moved mask kept out of it (all but the hand drawn from its keypoints) and is
-    background for GrabCut, certain away from the object and on the hand, probable beside it
-    (where the object's newly seen side joins the arm in depth, its colour decides): the
+    background for GrabCut, certain away from the object, probable beside and on it (a hand
+    drawn over it, the object's newly seen side joining the arm in depth: colour decides): the
     person's hand on the object has the object's depth where they touch,
     and its colour joins the object's colour model once a mask holds it.
 
@@ -84,12 +84,12 @@ def propagate_mask(
         warped = warped & ~front
         who = hard = np.zeros(prev.shape, bool)
         if person is not None:
-            # The person is background for certain away from the object and on the hand drawn
-            # from its keypoints; beside the object it is probable background, and GrabCut's
-            # colours decide there (the object's newly seen side joins the arm in depth).
+            # The person is background for certain away from the object; beside and on it
+            # (the hand drawn from its keypoints over it, the object's newly seen side that
+            # joins the arm in depth) it is probable background, and GrabCut's colours decide.
             who = person(i, warped)
             beside = cv2.dilate(warped.astype(np.uint8), kernel, iterations=3) > 0
-            hard = who & (~beside | person.hand(i))
+            hard = who & ~beside
             gc[who] = cv2.GC_PR_BGD
             gc[hard] = cv2.GC_BGD
             core &= ~who

@@ -114,10 +114,6 @@ class PersonMasks:
                     cv2.circle(seeds, (int(q[0]), int(q[1])), max(int(r), 1), 1, -1)
         return hand, seeds > 0
 
-    def hand(self, t: int) -> np.ndarray:
-        """``(H, W)`` bool: frame ``t``'s hands drawn from their keypoints."""
-        return self._hands(t)[0]
-
     def __call__(self, t: int, keep_out: np.ndarray | None = None) -> np.ndarray:
         import cv2
 
