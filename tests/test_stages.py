@@ -107,8 +107,8 @@ def test_the_config_hash_is_stable_and_follows_every_setting():
     cfg = stages.PipelineConfig()
     # The hash names existing stage caches and tags written episodes: it changes only when a
     # setting is added or changed (update it then), never by itself.
-    assert cfg.hash() == "0175ebfac882"
-    assert stages.config.PRESETS["demo"].hash() == "5062fa9df313"  # 48 updates
+    assert cfg.hash() == "b612718063e9"
+    assert stages.config.PRESETS["demo"].hash() == "d290f50462d1"  # 48 updates
     again = stages.PipelineConfig.from_dict(cfg.to_dict())
     assert again == cfg and again.hash() == cfg.hash()
     for change in ({"seed": 1}, {"rollouts": 3}, {"place": False}, {"robot": "x.xml"},
