@@ -186,3 +186,19 @@ def test_the_real_hand_is_on_the_depth_within_3_cm(real_track):
     assert np.median(np.abs(corr[moved])) < 0.03
     assert "sized and placed on the depth" in real_track.provenance["hands"]
     assert "1 frame behind" in real_track.provenance["depth"]
+
+
+def test_a_hand_is_drawn_only_where_the_depth_shows_it():
+    from dexman.perception.person import hand_mask
+
+    rng = np.random.default_rng(2)
+    uv = np.c_[rng.uniform(40, 80, 21), rng.uniform(40, 80, 21)]
+    z = np.full(21, 1.0)
+    depth = np.full((120, 120), 1.0)
+    full = hand_mask(uv, 3, (120, 120))
+    assert (hand_mask(uv, 3, (120, 120), z, depth) == full).all()
+    depth[:, :60] = 0.9  # something in front of the hand's left half
+    depth[:60, 60:] = 1.2  # seen past the hand's right top
+    m = hand_mask(uv, 3, (120, 120), z, depth)
+    assert not m[:, :60].any() and not m[:60, 60:].any()
+    assert (m[60:, 60:] == full[60:, 60:]).all()

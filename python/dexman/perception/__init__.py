@@ -185,6 +185,30 @@ def _pair_depth(gray, sensor, cfg):
     return paired, keep, note
 
 
+def _place_hands(hands, valid, depth, K, prov, notes):
+    """An RGB hand estimator's hands sized and placed on the metric ``depth``
+    (:func:`place_hands_on_depth`): ``(hands, per-frame corrections (T, 2))``, the provenance
+    and the notes told."""
+    hands, shift, sizes = place_hands_on_depth(hands, valid, depth, K)
+    moved = np.isfinite(shift)
+    if moved.any():
+        sized = ", ".join(
+            f"the {side} ×{sizes[h]:.3f}" for h, side in enumerate(("left", "right"))
+            if moved[:, h].any()
+        )  # fmt: skip
+        corr = np.abs(shift[moved]) * 100
+        prov["hands"] += (
+            f", sized and placed on the depth: hands {sized} MediaPipe's; per-frame "
+            f"correction after it median {np.median(corr):.1f} cm, 90th percentile "
+            f"{np.percentile(corr, 90):.1f} cm (track: hand_correction)"
+        )
+        notes.append(
+            f"hands: sized and placed on the depth in {moved.sum()} of {valid.sum()} "
+            f"detections ({sized}; median correction {np.median(corr):.1f} cm)"
+        )
+    return hands, shift
+
+
 MAX_REACH = 1.2
 """Farthest a person's pelvis can be from the object they handle, metres (an arm's reach and
 a lean); a body detection farther away is a false one."""
@@ -259,6 +283,9 @@ def perceive(
     if hand_masks is not None and len(hand_masks) != demo.num_frames:
         hand_masks = None
     prov["hand_masks"] = "hand_masks/" if hand_masks is not None else "none"
+    if prov["hands"] != "hands.npz" and sensor is not None:
+        # On the recording's depth now, so that the person's hands are drawn where they are.
+        hands, hand_correction = _place_hands(hands, hand_valid, sensor, demo.K, prov, notes)
     person = None
     if cfg.person == "auto" and hand_masks is None and sensor is not None:
         person = PersonMasks(sensor, hands, hand_valid, demo.K)
@@ -283,6 +310,7 @@ def perceive(
         )
         sensor = sensor[keep]
         hand_masks = None if hand_masks is None else hand_masks[keep]
+        hand_correction = None if hand_correction is None else hand_correction[keep]
     timings["masks"] = time.perf_counter() - t0
     # Depth.
     t0 = time.perf_counter()
@@ -296,26 +324,8 @@ def perceive(
         notes.append(f"depth: {prov['depth']}, 1/z = {a:.4g} d + {b:.4g}")
     elif kind != "sensor":
         notes.append(f"depth: {prov['depth']}")
-    if prov["hands"] != "hands.npz" and not relative:
-        # An RGB hand estimator places hands by their apparent size; the depth measures them.
-        hands, shift, sizes = place_hands_on_depth(hands, hand_valid, depth, demo.K)
-        hand_correction = shift
-        moved = np.isfinite(shift)
-        if moved.any():
-            sized = ", ".join(
-                f"the {side} ×{sizes[h]:.3f}" for h, side in enumerate(("left", "right"))
-                if moved[:, h].any()
-            )  # fmt: skip
-            corr = np.abs(shift[moved]) * 100
-            prov["hands"] += (
-                f", sized and placed on the depth: hands {sized} MediaPipe's; per-frame "
-                f"correction after it median {np.median(corr):.1f} cm, 90th percentile "
-                f"{np.percentile(corr, 90):.1f} cm (track: hand_correction)"
-            )
-            notes.append(
-                f"hands: sized and placed on the depth in {moved.sum()} of {hand_valid.sum()} "
-                f"detections ({sized}; median correction {np.median(corr):.1f} cm)"
-            )
+    if prov["hands"] != "hands.npz" and not relative and hand_correction is None:
+        hands, hand_correction = _place_hands(hands, hand_valid, depth, demo.K, prov, notes)
     rescale = cfg.rescale_by_hand if cfg.rescale_by_hand is not None else kind == "chunks"
     if rescale and hand_masks is not None:
         scale = hand_depth_scale(hands, hand_valid, depth, hand_masks, demo.K)

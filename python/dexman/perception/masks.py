@@ -37,8 +37,9 @@ def propagate_mask(
 
     With ``person`` (a :class:`~dexman.perception.person.PersonMasks`), each frame's person is
     found with the moved mask kept out of it (all but the hand drawn from its keypoints) and is
-    background for GrabCut, certain away from the object, probable beside and on it (a hand
-    drawn over it, the object's newly seen side joining the arm in depth: colour decides): the
+    background for GrabCut, certain away from the object and on the hand drawn where the depth
+    agrees, probable beside the object (its newly seen side joins the arm in depth: colour
+    decides there): the
     person's hand on the object has the object's depth where they touch,
     and its colour joins the object's colour model once a mask holds it.
 
@@ -84,12 +85,12 @@ def propagate_mask(
         warped = warped & ~front
         who = hard = np.zeros(prev.shape, bool)
         if person is not None:
-            # The person is background for certain away from the object; beside and on it
-            # (the hand drawn from its keypoints over it, the object's newly seen side that
-            # joins the arm in depth) it is probable background, and GrabCut's colours decide.
+            # The person is background for certain away from the object and on the hand drawn
+            # from its keypoints where the depth agrees; beside the object (its newly seen
+            # side joins the arm in depth) it is probable background, and colour decides.
             who = person(i, warped)
             beside = cv2.dilate(warped.astype(np.uint8), kernel, iterations=3) > 0
-            hard = who & ~beside
+            hard = who & (~beside | person.hands_drawn[i])
             gc[who] = cv2.GC_PR_BGD
             gc[hard] = cv2.GC_BGD
             core &= ~who

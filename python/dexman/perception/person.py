@@ -6,8 +6,8 @@ a mask propagated from the object's first mask by colour takes in the hand and t
 once they touch it (the fused mesh then grows an arm). The person is found without a model's
 weights, from what the recording measures:
 
-* **the hands**, from the hand estimator's keypoints: each bone a capsule of a finger's width
-  (at the depth the keypoint's pixel sees), the palm filled;
+* **the hands**, from the hand estimator's keypoints: each bone a capsule of a finger's width,
+  the palm filled, where the depth agrees with the part drawn there (:func:`hand_mask`);
 * **the arms and the body**, by depth: the pixels nearer than the static scene behind them
   (the farthest depth seen at the pixel over the recording, less :data:`FOREGROUND_MARGIN`)
   form the moving foreground, the person and any object they moved. Less the hands, its
@@ -23,7 +23,13 @@ import numpy as np
 from dexman.perception.depth import FINGER_RADIUS
 from dexman.perception.hands import BONES
 
-__all__ = ["FOREGROUND_MARGIN", "PersonMasks", "background_depth", "hand_mask"]
+__all__ = [
+    "FOREGROUND_MARGIN",
+    "HAND_DEPTH_TOLERANCE",
+    "PersonMasks",
+    "background_depth",
+    "hand_mask",
+]
 
 FOREGROUND_MARGIN = 0.04
 """How much nearer than the static scene a pixel must be to be foreground, metres: above the
@@ -45,20 +51,59 @@ def background_depth(depth: np.ndarray, min_seen: int = 3) -> np.ndarray:
     return np.where(seen >= min_seen, second, 0.0)
 
 
-def hand_mask(uv: np.ndarray, radius_px: float, shape: tuple[int, int]) -> np.ndarray:
+HAND_DEPTH_TOLERANCE = 0.025
+"""How far a pixel's depth may be from the depth of the hand drawn there to show the hand,
+metres: a finger's thickness and the sensor's noise at a metre or two."""
+
+
+def hand_mask(
+    uv: np.ndarray,
+    radius_px: float,
+    shape: tuple[int, int],
+    z: np.ndarray | None = None,
+    depth: np.ndarray | None = None,
+) -> np.ndarray:
     """``(H, W)`` bool: a hand's 21 image keypoints ``uv (21, 2)`` (pixels) drawn as capsules
-    of ``radius_px`` along its bones, the palm polygon filled."""
+    of ``radius_px`` along its bones, the palm polygon filled.
+
+    With the keypoints' camera depths ``z (21,)`` and the frame's ``depth (H, W)`` (metres, 0
+    where missing), a drawn pixel is kept only where its depth is missing or within
+    :data:`HAND_DEPTH_TOLERANCE` of the part drawn there (the nearest part where parts
+    overlap): a nearer depth is something in front of the hand (the object it holds from
+    behind), a farther one is seen past it (between the fingers, beside the palm)."""
     import cv2
 
-    m = np.zeros(shape, np.uint8)
+    H, W = shape
     p = np.round(uv).astype(np.int32)
     r = max(round(float(radius_px)), 1)
-    cv2.fillConvexPoly(m, cv2.convexHull(p[list(PALM)]), 1)
-    for a, b in BONES:
-        cv2.line(m, (int(p[a][0]), int(p[a][1])), (int(p[b][0]), int(p[b][1])), 1, 2 * r)
-    for q in p:
-        cv2.circle(m, (int(q[0]), int(q[1])), r, 1, -1)
-    return m > 0
+    parts = [(cv2.convexHull(p[list(PALM)]), None)] + [((a, b), None) for a, b in BONES]
+    zbuf = np.full(shape, np.inf, np.float32)
+    out = np.zeros(shape, bool)
+    lo = np.maximum(p.min(axis=0) - r - 1, 0)
+    hi = np.minimum(p.max(axis=0) + r + 2, [W, H])
+    if (hi <= lo).any():
+        return out
+    sub = np.zeros((hi[1] - lo[1], hi[0] - lo[0]), np.uint8)
+    q = p - lo
+    for k, (part, _) in enumerate(parts):
+        sub[:] = 0
+        if k == 0:
+            cv2.fillConvexPoly(sub, part - lo, 1)
+            zk = float(np.mean(z[list(PALM)])) if z is not None else 0.0
+        else:
+            a, b = part
+            cv2.line(sub, (int(q[a][0]), int(q[a][1])), (int(q[b][0]), int(q[b][1])), 1, 2 * r)
+            cv2.circle(sub, (int(q[a][0]), int(q[a][1])), r, 1, -1)
+            cv2.circle(sub, (int(q[b][0]), int(q[b][1])), r, 1, -1)
+            zk = float(0.5 * (z[a] + z[b])) if z is not None else 0.0
+        on = sub > 0
+        view = zbuf[lo[1] : hi[1], lo[0] : hi[0]]
+        view[on] = np.minimum(view[on], zk)
+        out[lo[1] : hi[1], lo[0] : hi[0]] |= on
+    if z is not None and depth is not None:
+        d = depth
+        out &= (d == 0) | (np.abs(d - zbuf) <= HAND_DEPTH_TOLERANCE)
+    return out
 
 
 class PersonMasks:
@@ -84,6 +129,8 @@ class PersonMasks:
         self.background = background_depth(depth)
         T, H, W = depth.shape
         self.masks = np.zeros((T, H, W), bool)
+        self.hands_drawn = np.zeros((T, H, W), bool)
+        """The hands drawn from their keypoints in each frame made so far (part of masks)."""
         self._border = np.zeros((H, W), bool)
         self._border[0, :] = self._border[-1, :] = self._border[:, 0] = self._border[:, -1] = True
 
@@ -106,7 +153,7 @@ class PersonMasks:
                 continue
             uv = uvw[:, :2] / uvw[:, 2:]
             r = (FINGER_RADIUS + self.margin) * self.K[0, 0] / float(np.median(kp[:, 2]))
-            hand |= hand_mask(uv, r, (H, W))
+            hand |= hand_mask(uv, r, (H, W), kp[:, 2], self.depth[t])
             axis = uv[0] - uv[9]  # from the middle knuckle to the wrist: up the forearm
             for f in (0.6, 0.9, 1.2):
                 q = np.round(uv[0] + f * axis).astype(int)
@@ -120,6 +167,7 @@ class PersonMasks:
         d, bg = self.depth[t], self.background
         fg = (d > 0) & (bg > 0) & (d < bg - FOREGROUND_MARGIN)
         hand, seeds = self._hands(t)  # the hand wins over keep_out: it is seen in front
+        self.hands_drawn[t] = hand
         rest = fg & ~hand
         if keep_out is not None:
             rest &= ~keep_out
