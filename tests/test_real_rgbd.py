@@ -202,3 +202,26 @@ def test_a_hand_is_drawn_only_where_the_depth_shows_it():
     m = hand_mask(uv, 3, (120, 120), z, depth)
     assert not m[:, :60].any() and not m[:60, 60:].any()
     assert (m[60:, 60:] == full[60:, 60:]).all()
+
+
+def test_the_hand_that_holds_the_object_carries_its_pose_where_the_object_is_hidden(tmp_path):
+    """Frames where the hand hides the whole object: without the hands the track stays where
+    the object was last seen; with them it moves with the holding hand."""
+    from dexman.perception.pose import track_poses
+
+    spec = synthetic.SynthSpec(frames=30, image_size=(180, 240), lift=0.12, move=(0.04, 0.02))
+    p = synthetic.generate(spec, tmp_path / "d", seed=4)
+    demo, t = load_demo(p), np.load(p / "truth.npz")
+    gray = np.stack([cv2.cvtColor(f, cv2.COLOR_RGB2GRAY) for f in demo.read_frames()])
+    masks = demo.masks().copy()
+    masks[12:22] = False  # hidden by the hand
+    model = geom.sample_surface(t["vertices"], t["faces"], 1500, 0)
+    cfg = PerceptionConfig()
+    args = (gray, demo.depth(), masks, demo.K, t["T_cam_obj"][0], model, cfg)
+    alone, _ = track_poses(*args)
+    held, _ = track_poses(*args, hands=t["hands_cam"], hand_valid=np.ones((30, 2), bool))
+    true = t["T_cam_obj"][:, :3, 3]
+    moved = np.linalg.norm(true[21] - true[12])
+    assert moved > 0.03
+    assert np.linalg.norm(alone[21, :3, 3] - true[21]) > 0.5 * moved
+    assert np.linalg.norm(held[21, :3, 3] - true[21]) < 0.01

@@ -214,7 +214,7 @@ MAX_REACH = 1.2
 a lean); a body detection farther away is a false one."""
 
 
-def _reconstruct(demo, gray, depth, masks, hand_masks, cfg):
+def _reconstruct(demo, gray, depth, masks, hand_masks, cfg, hands, hand_valid):
     """The object's mesh and poses from the depth, for a demo without a mesh."""
     plane = table_plane(depth[0], masks[0], hand_masks, demo.K, cfg)
     if plane is None:
@@ -225,8 +225,9 @@ def _reconstruct(demo, gray, depth, masks, hand_masks, cfg):
     forward = facing(plane.normal, demo)
     try:
         return reconstruct_object(
-            gray, depth, masks, hand_masks, demo.K, plane.normal, plane.offset, forward, cfg
-        )
+            gray, depth, masks, hand_masks, demo.K, plane.normal, plane.offset, forward, cfg,
+            hands=hands, hand_valid=hand_valid,
+        )  # fmt: skip
     except DemoError as exc:
         raise DemoError(f"{demo.path}: no object mesh (object.obj), and {exc}") from exc
 
@@ -345,7 +346,7 @@ def perceive(
         else f"tracked ({cfg.method}: point tracks, RANSAC Kabsch, ICP)"
     )  # fmt: skip
     if mesh is None:
-        rec = _reconstruct(demo, gray, depth, masks, hand_masks, cfg)
+        rec = _reconstruct(demo, gray, depth, masks, hand_masks, cfg, hands, hand_valid)
         vertices, faces, T_cam_obj, conf = rec.vertices, rec.faces, rec.T_cam_obj, rec.confidence
         notes.extend(rec.notes)
     elif poses_sidecar is not None:
@@ -367,8 +368,9 @@ def perceive(
             obs0, vertices, faces, cfg, up, forward, masks[first], demo.K
         )
         poses, conf = track_poses(
-            gray[first:], depth[first:], masks[first:], demo.K, T0, model, cfg
-        )
+            gray[first:], depth[first:], masks[first:], demo.K, T0, model, cfg,
+            hands=hands[first:], hand_valid=hand_valid[first:],
+        )  # fmt: skip
         T_cam_obj = np.concatenate([np.repeat(poses[:1], first, axis=0), poses])
         conf = np.concatenate([np.zeros(first), conf])
     valid = conf >= cfg.min_fitness

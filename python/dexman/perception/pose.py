@@ -89,13 +89,49 @@ def initial_pose(observed, vertices, faces, cfg, up=None, forward=None, mask=Non
     return T, s, base * s
 
 
-def track_poses(gray, depth, masks, K, T0, model, cfg, grow: float | None = None):
+CONTACT = 0.03
+"""A hand holds the object when one of its keypoints is this close to the object's posed
+points, metres (a fingertip's keypoint sits a finger's half-width off the surface)."""
+
+PALM = (0, 1, 5, 9, 13, 17)
+"""The hand's keypoints that move as one body (wrist, thumb base, knuckles)."""
+
+
+def hand_motion(hands, valid, i, posed) -> np.ndarray | None:
+    """``(4, 4)`` the rigid motion from frame ``i − 1`` to ``i`` of the hand that holds the
+    object (posed points ``posed (N, 3)`` at frame ``i − 1``, camera frame), by Kabsch of its
+    palm keypoints, or None when no hand seen in both frames is within :data:`CONTACT`."""
+    best, near = None, CONTACT
+    for h in range(hands.shape[1]):
+        if not (valid[i - 1, h] and valid[i, h]):
+            continue
+        a, b = hands[i - 1, h], hands[i, h]
+        if not (np.isfinite(a).all() and np.isfinite(b).all()):
+            continue
+        d = float(geom.nearest_vertices(a, posed).distance.min())
+        if d <= near:
+            try:
+                best, near = geom.kabsch(a[list(PALM)], b[list(PALM)]), d
+            except DexmanError:
+                continue
+    return best
+
+
+def track_poses(
+    gray, depth, masks, K, T0, model, cfg, grow: float | None = None, hands=None, hand_valid=None
+):
     """Poses ``(T, 4, 4)``, confidence ``(T,)`` by the configured method from ``T0``.
 
     With ``grow`` (metres), ``model`` is the object's points seen so far rather than a mesh's:
     each frame's observed points that the refined pose explains are added to it in the object
     frame, thinned to one per ``grow``-sized cell, so that later frames are refined against
-    every side seen before (frame-to-model tracking)."""
+    every side seen before (frame-to-model tracking).
+
+    With the camera-frame ``hands (T, 2, 21, 3)`` and ``hand_valid (T, 2)``, a hand that holds
+    the object (:func:`hand_motion`) also predicts its motion, as the contact prior has it: the
+    hand hides much of what it holds, and the few points left may not pin the pose. The
+    refinement starts from both predictions and keeps the better fit; a frame with too few
+    object points keeps the hand's prediction."""
     import cv2
 
     n = len(gray)
@@ -152,15 +188,24 @@ def track_poses(gray, depth, masks, K, T0, model, cfg, grow: float | None = None
                     except DexmanError:
                         pass
                 pts = b[:, None, :].astype(np.float32) if len(b) else None
+        held = None
+        if hands is not None and cfg.method == "ours":
+            posed = model[:: max(1, len(model) // 300)] @ prev[:3, :3].T + prev[:3, 3]
+            motion = hand_motion(hands, hand_valid, i, posed)
+            held = None if motion is None else motion @ prev
         obs = observed(i)
         if len(obs) < cfg.min_object_pixels:
-            poses[i], conf[i] = pred, 0.0
+            poses[i], conf[i] = (held if held is not None else pred), 0.0
             continue
         if cfg.method == "tracks":
             _, conf[i], _ = fit_pose(obs, model, pred, cfg, iterations=1)
             poses[i] = pred
         else:
-            poses[i], conf[i], _ = fit_pose(obs, model, pred, cfg)
+            poses[i], conf[i], rmse = fit_pose(obs, model, pred, cfg)
+            if held is not None:
+                T_h, c_h, r_h = fit_pose(obs, model, held, cfg)
+                if c_h - 20.0 * min(r_h, 0.05) > conf[i] - 20.0 * min(rmse, 0.05):
+                    poses[i], conf[i] = T_h, c_h
         if grow and conf[i] >= cfg.min_fitness:
             Ti = np.linalg.inv(poses[i])
             model = thin(np.vstack([model, obs @ Ti[:3, :3].T + Ti[:3, 3]]), grow)

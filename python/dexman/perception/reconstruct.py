@@ -251,6 +251,8 @@ def reconstruct_object(
     forward: np.ndarray | None,
     perception_cfg,
     cfg: ReconstructionConfig | None = None,
+    hands: np.ndarray | None = None,
+    hand_valid: np.ndarray | None = None,
 ) -> Reconstruction:
     """Reconstructs the object of an RGB-D recording and tracks it (module docstring).
 
@@ -263,6 +265,9 @@ def reconstruct_object(
             ``up · x + offset = 0`` offset (camera frame, metres).
         forward: ``(3,)`` the scene's forward direction or None.
         perception_cfg: the :class:`~dexman.perception.PerceptionConfig` of the tracker.
+        hands: ``(T, 2, 21, 3)`` camera-frame hand keypoints and ``hand_valid (T, 2)``, or
+            None: a hand holding the object predicts its motion
+            (:func:`~dexman.perception.pose.track_poses`).
 
     Raises:
         DemoError: the object is never seen well enough to reconstruct.
@@ -287,9 +292,11 @@ def reconstruct_object(
     seen0 = thin(obs0 @ Ti[:3, :3].T + Ti[:3, 3], cfg.model_spacing)
     # The table in the object frame: up · (R p + t) + offset = 0, and R's z column is up.
     table_z = -(up @ T0[:3, 3] + table_offset)
+    held = {} if hands is None else {"hands": hands[first:], "hand_valid": hand_valid[first:]}
     poses, conf = track_poses(
-        gray[first:], depth[first:], masks[first:], K, T0, seen0, pc, grow=cfg.model_spacing
-    )
+        gray[first:], depth[first:], masks[first:], K, T0, seen0, pc, grow=cfg.model_spacing,
+        **held,
+    )  # fmt: skip
     T_cam_obj = np.concatenate([np.repeat(poses[:1], first, axis=0), poses])
     conf = np.concatenate([np.zeros(first), conf])
     notes = []
@@ -306,8 +313,9 @@ def reconstruct_object(
         if p + 1 < cfg.passes:
             model = geom.sample_surface(verts, faces, pc.model_points, pc.seed)
             poses, c = track_poses(
-                gray[first:], depth[first:], masks[first:], K, T_cam_obj[first], model, pc
-            )
+                gray[first:], depth[first:], masks[first:], K, T_cam_obj[first], model, pc,
+                **held,
+            )  # fmt: skip
             T_cam_obj = np.concatenate([np.repeat(poses[:1], first, axis=0), poses])
             conf = np.concatenate([np.zeros(first), c])
     # The depth's scatter about the mesh: robust σ from the median distance (0.6745 σ for
