@@ -66,6 +66,9 @@ def sample_surface(vertices: Any, faces: Any, n: int, seed: int = 0) -> np.ndarr
     """
     import trimesh
 
+    from dexman._quiet import quiet_trimesh_sampling
+
+    quiet_trimesh_sampling()  # a short even sample is handled below, not the user's business
     v = _floats(vertices, "vertices", ("V", 3))
     f = _faces(faces)
     n = _positive_int(n, "n")

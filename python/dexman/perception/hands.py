@@ -45,11 +45,19 @@ def detect_hands(frames, K: np.ndarray, *, mirrored: bool = False) -> tuple[np.n
         ) from exc
     import cv2
 
+    from dexman._quiet import native_stderr_to_log
+
     T = len(frames)
     found: list[tuple[int, int, np.ndarray, np.ndarray]] = []  # frame, side, image, world
-    with mp.solutions.hands.Hands(
-        static_image_mode=False, max_num_hands=2, model_complexity=1, min_detection_confidence=0.5
-    ) as hands:
+    with (
+        native_stderr_to_log("MediaPipe Hands"),
+        mp.solutions.hands.Hands(
+            static_image_mode=False,
+            max_num_hands=2,
+            model_complexity=1,
+            min_detection_confidence=0.5,
+        ) as hands,
+    ):
         for t, img in enumerate(frames):
             h, w = img.shape[:2]
             res = hands.process(np.ascontiguousarray(img))
@@ -97,8 +105,13 @@ def detect_body(frames, K: np.ndarray, max_frames: int = 15):
         return None
     import cv2
 
+    from dexman._quiet import native_stderr_to_log
+
     found = []
-    with mp.solutions.pose.Pose(static_image_mode=True, model_complexity=1) as pose:
+    with (
+        native_stderr_to_log("MediaPipe Pose"),
+        mp.solutions.pose.Pose(static_image_mode=True, model_complexity=1) as pose,
+    ):
         for img in frames:
             res = pose.process(np.ascontiguousarray(img))
             if res.pose_landmarks is None or res.pose_world_landmarks is None:
