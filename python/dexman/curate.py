@@ -14,6 +14,7 @@ all is the run a failure.
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import shutil
@@ -81,6 +82,40 @@ def _cached(stage, work: Path):
             return stage.artifact.load(work / stage.folder)
     except DexmanError:
         return None
+
+
+def _estimators_for_workers(cfg) -> list:
+    """The estimators registered in this process's code, for the workers to register too
+    (entry-point plugins they find themselves). One that does not pickle cannot reach them:
+    an error when the config names it, else it stays behind."""
+    import pickle
+
+    from dexman.perception import estimators
+
+    named = {(k, getattr(cfg.perception, k)) for k in estimators.KINDS}
+    out = []
+    for kind, name, factory in estimators.registered():
+        try:
+            pickle.dumps(factory)
+        except Exception as exc:
+            if (kind, name) in named:
+                raise InvalidInputError(
+                    f"{kind} estimator {name!r}: registered in code, but its factory cannot be "
+                    f"sent to curate's workers ({type(exc).__name__}: {exc}); define it at a "
+                    "module's top level, or install it as a plugin (entry point group "
+                    f"{estimators.ENTRY_POINTS!r})"
+                ) from exc
+            continue
+        out.append((kind, name, factory))
+    return out
+
+
+def _with_estimators(entries, *args, **kwargs) -> DemoResult:
+    """:func:`process_demo` in a worker, after registering the parent's estimators."""
+    from dexman.perception import estimators
+
+    estimators.restore(entries)
+    return process_demo(*args, **kwargs)
 
 
 def process_demo(
@@ -376,12 +411,13 @@ def curate(
         if bar:
             bar.update(1)
 
+    task = functools.partial(_with_estimators, _estimators_for_workers(cfg))
     interrupted = False
     try:
         if executor == "local":
-            run_local(todo, process_demo, _dead, n_workers, threads, emit, finish, live.update)
+            run_local(todo, task, _dead, n_workers, threads, emit, finish, live.update)
         else:
-            run_ray(todo, process_demo, _dead, n_workers, threads, address, emit, finish,
+            run_ray(todo, task, _dead, n_workers, threads, address, emit, finish,
                     ray_timeout)  # fmt: skip
     except KeyboardInterrupt:
         interrupted = True

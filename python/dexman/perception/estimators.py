@@ -14,6 +14,18 @@ Each kind has a registry of factories (:func:`register`, :func:`create`, :func:`
   Built in: ``"grabcut"`` (point tracks and GrabCut, offline) and ``"sam2"`` (SAM2 video
   segmentation through ``transformers``).
 
+Plugins: an installed package declares estimators as entry points in the group
+``dexman.estimators``, each named ``<kind>.<name>`` and pointing at the factory::
+
+    [project.entry-points."dexman.estimators"]
+    "hands.my-hands" = "my_package.estimators:MyHands"
+
+They are found in every process that creates an estimator (curate's spawned workers and Ray
+workers included) and loaded when first created; a name registered in code wins over an entry
+point of the same name. Estimators registered in code (:func:`register`) are also handed to
+curate's workers (:func:`registered`, :func:`restore`), as long as their factories pickle (a
+class or function at a module's top level).
+
 The ``transformers`` adapters (``pip install 'dexman[estimators]'``) read their weights with
 ``from_pretrained``: from a local folder (``config.json``, the weights and the preprocessor's
 JSON, as ``save_pretrained`` writes them) or from a hub id where the hub can be reached. They
@@ -33,6 +45,7 @@ from dexman.errors import DexmanError
 
 __all__ = [
     "DEFAULT_MODELS",
+    "ENTRY_POINTS",
     "KINDS",
     "DepthAnything",
     "DepthEstimate",
@@ -42,6 +55,8 @@ __all__ = [
     "create",
     "names",
     "register",
+    "registered",
+    "restore",
 ]
 
 KINDS = ("hands", "depth", "masks")
@@ -53,6 +68,9 @@ DEFAULT_MODELS = {
 """Hub ids the adapters load when no model is named (a local folder can be given instead)."""
 
 _REGISTRY: dict[str, dict[str, Callable[..., Any]]] = {k: {} for k in KINDS}
+_BUILTIN: set[tuple[str, str]] = set()
+ENTRY_POINTS = "dexman.estimators"
+"""The entry-point group of estimator plugins (module docstring)."""
 
 
 def register(kind: str, name: str, factory: Callable[..., Any]) -> None:
@@ -63,9 +81,40 @@ def register(kind: str, name: str, factory: Callable[..., Any]) -> None:
     _REGISTRY[kind][name] = factory
 
 
+def _entry_points() -> dict[tuple[str, str], Any]:
+    """``{(kind, name): entry point}`` of the installed plugins (not loaded)."""
+    from importlib.metadata import entry_points
+
+    found = {}
+    for ep in entry_points(group=ENTRY_POINTS):
+        kind, _, name = ep.name.partition(".")
+        if kind not in KINDS or not name:
+            raise DexmanError(
+                f"estimator plugin {ep.name!r} ({ep.value}): its entry point's name must be "
+                f"<kind>.<name> with kind one of {KINDS}"
+            )
+        found[(kind, name)] = ep
+    return found
+
+
 def names(kind: str) -> list[str]:
-    """The registered estimator names of ``kind``."""
-    return sorted(_REGISTRY[kind])
+    """The estimator names of ``kind``: registered in code, built in, and plugins."""
+    if kind not in KINDS:
+        raise DexmanError(f"estimator kind: one of {KINDS}, got {kind!r}")
+    plugins = {n for k, n in _entry_points() if k == kind}
+    return sorted(set(_REGISTRY[kind]) | plugins)
+
+
+def registered() -> list[tuple[str, str, Callable[..., Any]]]:
+    """``[(kind, name, factory)]`` registered in code (not the built-ins), for a worker
+    process to :func:`restore`."""
+    return [(k, n, f) for k in KINDS for n, f in _REGISTRY[k].items() if (k, n) not in _BUILTIN]
+
+
+def restore(entries) -> None:
+    """Registers what :func:`registered` returned in another process."""
+    for kind, name, factory in entries:
+        register(kind, name, factory)
 
 
 def create(kind: str, name: str, model: str | None = None, device: str = "cpu"):
@@ -79,7 +128,17 @@ def create(kind: str, name: str, model: str | None = None, device: str = "cpu"):
     if kind not in KINDS:
         raise DexmanError(f"estimator kind: one of {KINDS}, got {kind!r}")
     if name not in _REGISTRY[kind]:
-        raise DexmanError(f"{kind} estimator {name!r}: not one of {names(kind)}")
+        ep = _entry_points().get((kind, name))
+        if ep is None:
+            raise DexmanError(f"{kind} estimator {name!r}: not one of {names(kind)}")
+        try:
+            factory = ep.load()
+        except Exception as exc:  # an import error of the plugin's own: name the plugin
+            raise DexmanError(
+                f"{kind} estimator {name!r}: its plugin {ep.value} (entry point of "
+                f"{ENTRY_POINTS}) does not load: {type(exc).__name__}: {exc}"
+            ) from exc
+        register(kind, name, factory)
     return _REGISTRY[kind][name](model=model, device=device)
 
 
@@ -240,3 +299,4 @@ register("hands", "mediapipe", MediaPipeHands)
 register("masks", "grabcut", GrabCutMasks)
 register("masks", "sam2", Sam2Masks)
 register("depth", "depth-anything", DepthAnything)
+_BUILTIN.update((k, n) for k in KINDS for n in _REGISTRY[k])

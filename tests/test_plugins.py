@@ -1,0 +1,116 @@
+"""Estimator plugins reach curate's spawned workers: by an installed package's entry point,
+and registered in code."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+from dexman import curate
+from dexman.errors import InvalidInputError
+from dexman.perception import estimators
+from dexman.perception.estimators import GrabCutMasks
+from tests.test_curate import CONFIG, demo_src, videos_with  # noqa: F401 (a fixture)
+
+PLUGIN = '''
+import os
+from pathlib import Path
+
+from dexman.perception.estimators import GrabCutMasks
+
+
+class MarkingMasks(GrabCutMasks):
+    """GrabCut's masks, leaving the id of the process that made them."""
+
+    source = "marking"
+
+    def __call__(self, frames, first_mask, depth=None, person=None):
+        Path(os.environ["DEXMAN_PLUGIN_MARKS"], f"plugin-{os.getpid()}").touch()
+        return super().__call__(frames, first_mask, depth, person)
+'''
+
+
+class CodeMasks(GrabCutMasks):
+    """Registered in code: GrabCut's masks, leaving the id of the process that made them."""
+
+    source = "code-marking"
+
+    def __call__(self, frames, first_mask, depth=None, person=None):
+        Path(os.environ["DEXMAN_PLUGIN_MARKS"], f"code-{os.getpid()}").touch()
+        return super().__call__(frames, first_mask, depth, person)
+
+
+@pytest.fixture
+def plugin(tmp_path, monkeypatch):
+    """A package installed as pip would (its module and a dist-info with the entry point) on
+    a folder of ``sys.path``, which spawned workers inherit."""
+    site = tmp_path / "site"
+    (site / "dexman_plugin_fixture").mkdir(parents=True)
+    (site / "dexman_plugin_fixture" / "__init__.py").write_text(PLUGIN)
+    info = site / "dexman_plugin_fixture-0.1.dist-info"
+    info.mkdir()
+    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: dexman-plugin-fixture\n"
+                                   "Version: 0.1\n")  # fmt: skip
+    (info / "entry_points.txt").write_text(
+        "[dexman.estimators]\nmasks.marking = dexman_plugin_fixture:MarkingMasks\n"
+    )
+    monkeypatch.syspath_prepend(str(site))
+    marks = tmp_path / "marks"
+    marks.mkdir()
+    monkeypatch.setenv("DEXMAN_PLUGIN_MARKS", str(marks))
+    yield marks
+    estimators._REGISTRY["masks"].pop("marking", None)
+
+
+def _curate(tmp_path, demo_src, masks):  # noqa: F811
+    cfg = curate.CurateConfig.from_dict({**CONFIG, "perception": {"masks": masks}})
+    videos = videos_with(tmp_path, demo_src)
+    return curate.curate(videos, tmp_path / "ds", cfg, workers=1, log=lambda m: None)
+
+
+def test_an_installed_plugin_is_used_by_a_spawned_worker(tmp_path, plugin, demo_src):  # noqa: F811
+    assert "marking" in estimators.names("masks")
+    report = _curate(tmp_path, demo_src, "marking")
+    (row,) = report["rows"]
+    assert row["error"] is None and row["provenance"]["masks"].startswith("marking:")
+    pids = {int(p.name.split("-")[1]) for p in plugin.glob("plugin-*")}
+    assert pids and os.getpid() not in pids
+
+
+def test_an_estimator_registered_in_code_reaches_the_workers(tmp_path, plugin, demo_src):  # noqa: F811
+    estimators.register("masks", "code-marking", CodeMasks)
+    try:
+        report = _curate(tmp_path, demo_src, "code-marking")
+    finally:
+        estimators._REGISTRY["masks"].pop("code-marking")
+    (row,) = report["rows"]
+    assert row["error"] is None and row["provenance"]["masks"].startswith("code-marking:")
+    pids = {int(p.name.split("-")[1]) for p in plugin.glob("code-*")}
+    assert pids and os.getpid() not in pids
+
+
+def test_an_estimator_that_cannot_reach_the_workers_is_named(tmp_path, demo_src):  # noqa: F811
+    estimators.register("masks", "local-only", lambda model=None, device="cpu": None)
+    try:
+        with pytest.raises(InvalidInputError, match=r"local-only.*cannot be sent"):
+            _curate(tmp_path, demo_src, "local-only")
+    finally:
+        estimators._REGISTRY["masks"].pop("local-only")
+
+
+def test_a_plugin_with_a_bad_name_or_import_is_named(tmp_path, monkeypatch):
+    site = tmp_path / "site"
+    info = site / "broken-0.1.dist-info"
+    info.mkdir(parents=True)
+    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: broken\nVersion: 0.1\n")
+    (info / "entry_points.txt").write_text("[dexman.estimators]\nhands.gone = no_such_mod:X\n")
+    monkeypatch.syspath_prepend(str(site))
+    from dexman.errors import DexmanError
+
+    with pytest.raises(DexmanError, match=r"gone.*no_such_mod:X.*does not load"):
+        estimators.create("hands", "gone")
+    (info / "entry_points.txt").write_text("[dexman.estimators]\nnokind = no_such_mod:X\n")
+    with pytest.raises(DexmanError, match=r"<kind>\.<name>"):
+        estimators.names("hands")
