@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-import math
 import os
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import numpy as np
 
+from dexman import _rotations
 from dexman.collision import CollisionConfig, collision_shape
 
 
@@ -74,9 +74,6 @@ def _v(xs) -> str:
 
 
 def _quat(R: np.ndarray) -> np.ndarray:
-    """(w, x, y, z) of a rotation matrix."""
-    w = math.sqrt(max(0.0, 1 + R[0, 0] + R[1, 1] + R[2, 2])) / 2
-    x = math.copysign(math.sqrt(max(0.0, 1 + R[0, 0] - R[1, 1] - R[2, 2])) / 2, R[2, 1] - R[1, 2])
-    y = math.copysign(math.sqrt(max(0.0, 1 - R[0, 0] + R[1, 1] - R[2, 2])) / 2, R[0, 2] - R[2, 0])
-    z = math.copysign(math.sqrt(max(0.0, 1 - R[0, 0] - R[1, 1] + R[2, 2])) / 2, R[1, 0] - R[0, 1])
-    return np.array([w, x, y, z])
+    """(w, x, y, z) of a rotation matrix, ``w >= 0``."""
+    q = _rotations.quat_wxyz(R)
+    return -q if q[0] < 0 else q

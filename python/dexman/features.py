@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from dexman import _rotations
 from dexman.errors import InvalidInputError
 
 __all__ = ["POSE_NAMES", "from_episode", "pose7", "poses4x4"]
@@ -34,14 +35,6 @@ __all__ = ["POSE_NAMES", "from_episode", "pose7", "poses4x4"]
 POSE_NAMES = ("x", "y", "z", "qw", "qx", "qy", "qz")
 XYZ = ("x", "y", "z")
 SIDES = ("left", "right")
-
-
-def _quat(R: np.ndarray) -> np.ndarray:
-    """``(N, 3, 3)`` rotations → ``(N, 4)`` unit quaternions ``(w, x, y, z)``."""
-    from scipy.spatial.transform import Rotation
-
-    xyzw = Rotation.from_matrix(R).as_quat()
-    return np.concatenate([xyzw[:, 3:], xyzw[:, :3]], axis=1)
 
 
 def pose7(T: np.ndarray) -> np.ndarray:
@@ -52,7 +45,7 @@ def pose7(T: np.ndarray) -> np.ndarray:
         raise InvalidInputError(f"poses: expected (L, ..., 4, 4), got {T.shape}")
     lead = T.shape[:-2]
     flat = T.reshape(lead[0], -1, 4, 4)
-    q = _quat(flat[..., :3, :3].reshape(-1, 3, 3)).reshape(*flat.shape[:2], 4)
+    q = _rotations.quat_wxyz(flat[..., :3, :3])
     q[0] *= np.where(q[0, :, :1] < 0, -1.0, 1.0)
     for t in range(1, len(q)):  # sign continuity frame to frame
         q[t] *= np.where(np.sum(q[t] * q[t - 1], axis=-1, keepdims=True) < 0, -1.0, 1.0)
@@ -61,14 +54,12 @@ def pose7(T: np.ndarray) -> np.ndarray:
 
 def poses4x4(p: np.ndarray) -> np.ndarray:
     """The inverse of :func:`pose7`: ``(..., 7)`` → ``(..., 4, 4)``."""
-    from scipy.spatial.transform import Rotation
-
     p = np.asarray(p, float)
     if p.shape[-1] != 7:
         raise InvalidInputError(f"poses: expected (..., 7), got {p.shape}")
     flat = p.reshape(-1, 7)
     T = np.tile(np.eye(4), (len(flat), 1, 1))
-    T[:, :3, :3] = Rotation.from_quat(flat[:, [4, 5, 6, 3]]).as_matrix()
+    T[:, :3, :3] = _rotations.matrix_wxyz(flat[:, 3:])
     T[:, :3, 3] = flat[:, :3]
     return T.reshape(*p.shape[:-1], 4, 4)
 

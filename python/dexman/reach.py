@@ -27,7 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from dexman import geom
+from dexman import _rotations, geom
 from dexman import retarget as retarget_mod
 from dexman import robot as robot_mod
 from dexman.errors import InvalidInputError, OutOfReachError
@@ -310,7 +310,7 @@ def matters(
     a, b = np.clip(np.arange(n) - w, 0, n - 1), np.clip(np.arange(n) + w, 0, n - 1)
     shift = np.linalg.norm(P[b, :3, 3] - P[a, :3, 3], axis=-1)
     rel = np.einsum("tji,tjk->tik", P[a, :3, :3], P[b, :3, :3])
-    angle = np.arccos(np.clip((np.trace(rel, axis1=1, axis2=2) - 1) / 2, -1, 1))
+    angle = _rotations.angle(rel)
     moving = (shift > moved) | (angle > turned)
     return close | moving[:, None]
 

@@ -380,7 +380,6 @@ def retarget(
     wrist_poses = r.wrist_poses(q)
     tips = r.keypoints(q).positions[:, :, :5]
     rel = np.einsum("thji,thjk->thik", targets[..., :3, :3], wrist_poses[..., :3, :3])
-    cos = np.clip((np.trace(rel, axis1=-2, axis2=-1) - 1) / 2, -1, 1)
     return Reference(
         robot=r.name,
         fps=fps,
@@ -392,7 +391,7 @@ def retarget(
         wrist_poses=wrist_poses,
         tip_positions=tips,
         wrist_pos_error=np.linalg.norm(wrist_poses[..., :3, 3] - targets[..., :3, 3], axis=-1),
-        wrist_rot_error=np.arccos(cos),
+        wrist_rot_error=rotations.angle(rel),
         tip_error=np.linalg.norm(tips - tip_targets, axis=-1),
         ik_success=ik.hand_success,
         hand_scale=scale,

@@ -292,7 +292,7 @@ class HandObjectTrack:
         T = P0.copy()
         mid = ~on
         T[mid, :3, 3] = (1 - a[mid, None]) * P0[mid, :3, 3] + a[mid, None] * P1[mid, :3, 3]
-        T[mid, :3, :3] = _slerp(P0[mid, :3, :3], P1[mid, :3, :3], a[mid])
+        T[mid, :3, :3] = _rotations.slerp(P0[mid, :3, :3], P1[mid, :3, :3], a[mid])
         out.hands_cam, out.hand_valid, out.T_cam_obj = hands, valid, T
         out.pose_valid = self.pose_valid[near].copy()
         out.confidence = self.confidence[near].copy()
@@ -337,14 +337,3 @@ class HandObjectTrack:
             ["mocap: no perception"],
             provenance={"all": f"mocap: {demo.path}"},
         )
-
-
-def _slerp(R0: np.ndarray, R1: np.ndarray, a: np.ndarray) -> np.ndarray:
-    """``(N, 3, 3)`` rotations a fraction ``a (N,)`` of the way from ``R0`` to ``R1`` along
-    the shorter arc: ``R0 exp(a log(R0ᵀ R1))``, the slerp of their quaternions."""
-    from scipy.spatial.transform import Rotation
-
-    if len(a) == 0:
-        return R0.copy()
-    rel = Rotation.from_matrix(np.swapaxes(R0, -1, -2) @ R1).as_rotvec()
-    return R0 @ _rotations.exp(rel * np.asarray(a)[:, None])

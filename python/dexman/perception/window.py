@@ -48,7 +48,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from dexman import geom
+from dexman import _rotations, geom
 from dexman.errors import DemoError, InvalidInputError
 from dexman.perception.track import HandObjectTrack
 
@@ -193,15 +193,13 @@ def _thresholds(track: HandObjectTrack, half: int, cfg: WindowConfig):
     own noise would cross them. The noise per frame is estimated from second differences
     (their median, robust to the motion itself), reduced by the smoothing's ``2 half + 1``
     frames; a threshold is at least ``NOISE_FACTOR`` times it."""
-    from scipy.spatial.transform import Rotation
-
     P, ok = track.object_poses, np.asarray(track.pose_valid, bool)
     triple = ok[:-2] & ok[1:-1] & ok[2:]
     if triple.sum() < 10:
         return cfg.move_distance, cfg.move_angle, None
     p = P[:, :3, 3]
     d2 = (p[2:] - 2 * p[1:-1] + p[:-2])[triple]
-    step = Rotation.from_matrix(np.swapaxes(P[:-1, :3, :3], 1, 2) @ P[1:, :3, :3]).as_rotvec()
+    step = _rotations.log(np.swapaxes(P[:-1, :3, :3], 1, 2) @ P[1:, :3, :3])
     r2 = (step[1:] - step[:-1])[triple]
     # A white noise of σ per axis gives second differences of σ√6; the median of |x| of a
     # normal is 0.674 σ.

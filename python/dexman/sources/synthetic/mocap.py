@@ -30,7 +30,6 @@ from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from dexman import _rotations as rotations
 from dexman import geom
@@ -430,7 +429,7 @@ def _hand_motion(spec, side, grip, poses, t, bounds, u, rng, d) -> np.ndarray:
         R_far = rotations.exp(rng.normal(0, 0.5 / math.sqrt(3), 3)) @ Wr[i]
         arc = float(rng.uniform(0.04, 0.1))
         centre = poses[0 if k == 1 else -1, :3, 3]
-        rel = Rotation.from_matrix(R_far.T @ Wr[i]).as_rotvec()
+        rel = rotations.log(R_far.T @ Wr[i])
         Wr[sel] = R_far @ rotations.exp(s[:, None] * rel)
         S[sel] = S_relax + s[:, None, None] * (S_open - S_relax)
         for _ in range(12):  # tip the far end up, then raise the arc, until clear of the table
