@@ -86,15 +86,19 @@ def test_contact_points_inside_the_hand_make_touching_the_vertex_pay_most(keypoi
 
 def test_object_following_imitation_and_errors_by_hand():
     cfg = R.RewardConfig()
-    got = R.object_following(torch.tensor([[0.01]]), torch.tensor([[0.1]]), cfg)
+    parts = R.object_terms(torch.tensor([[0.01]]), torch.tensor([[0.1]]), cfg)
+    assert float(parts["position"]) == pytest.approx(math.exp(-0.8), rel=1e-6)  # unscaled
+    got = R.scaled("object", parts, cfg)
     assert float(got) == pytest.approx(5 * math.exp(-0.8) + math.exp(-0.3), rel=1e-6)
-    got = R.imitation(torch.tensor([[0.1, 0.1]]), torch.tensor([[0.05, 0.05]]),
-                      torch.tensor([[0.0, 0.1]]), cfg)  # fmt: skip
+    errs = torch.tensor([[0.1, 0.1]]), torch.tensor([[0.05, 0.05]]), torch.tensor([[0.0, 0.1]])
+    got = R.scaled("imitation", R.imitation_terms(*errs, cfg), cfg)
     wrists = 0.5 * math.exp(-0.2) + 0.5 * math.exp(-1.0)
     assert float(got) == pytest.approx(wrists + 0.5 * (1 + math.exp(-2.0)), rel=1e-6)  # Eq. 3
-    got = R.imitation(torch.tensor([[0.1, 0.1]]), torch.tensor([[0.05, 0.05]]),
-                      torch.tensor([[0.0, 0.1]]), R.RewardConfig(finger_term="mean"))  # fmt: skip
+    mean = R.RewardConfig(finger_term="mean")
+    got = R.scaled("imitation", R.imitation_terms(*errs, mean), mean)
     assert float(got) == pytest.approx(wrists + 0.5 * (1 + math.exp(-2.0)) / 2, rel=1e-6)
+    assert set(cfg.scales) == {"object.position", "object.rotation", "imitation.wrist_position",
+                               "imitation.wrist_rotation", "imitation.fingers"}  # fmt: skip
     with pytest.raises(InvalidInputError, match="finger_term"):
         R.RewardConfig(finger_term="max")
     a = 0.3

@@ -1,5 +1,7 @@
 """Reward terms (DexMan §3.4, Tab. 7) as pure batched torch functions returning unscaled terms;
-the weights live in :class:`RewardConfig` and the task sums and logs them as ``reward/<term>``.
+the weights live in :class:`RewardConfig`, the sub-terms' in one table (:attr:`RewardConfig.scales`,
+applied by :func:`scaled`, as mujoco_playground keeps its terms and scales), and the task sums
+and logs them as ``reward/<term>``.
 
 Shapes: ``N`` environments, ``H`` hands, ``K = 9`` keypoints per hand (``dexman.robot.KEYPOINTS``:
 five fingertips, four MCP palm points), ``O`` objects. World (simulator) frame, metres.
@@ -78,6 +80,21 @@ class RewardConfig:
             if isinstance(v, float) and not (v >= 0 and v < float("inf")):
                 raise InvalidInputError(f"{k}: must be finite and >= 0, got {v}")
 
+    @property
+    def scales(self) -> dict[str, float]:
+        """The weights of the sub-terms, one table: ``"<term>.<sub-term>"`` → weight, for the
+        unscaled sub-terms of :func:`object_terms` and :func:`imitation_terms`. (The contact
+        term's per-keypoint weights ``w_tip``/``w_palm`` weigh inside its sum over keypoints,
+        :meth:`keypoint_weights`, and the lift factors ``w_c1 + w_c2 1_lifted`` and ``w_o1 +
+        w_o2 1_lifted`` multiply whole terms; the task applies both.)"""
+        return {
+            "object.position": self.w_obj_pos,
+            "object.rotation": self.w_obj_rot,
+            "imitation.wrist_position": self.w_imit_pos,
+            "imitation.wrist_rotation": self.w_imit_rot,
+            "imitation.fingers": self.w_imit_jnt,
+        }
+
     def keypoint_weights(self, device=None) -> torch.Tensor:
         """``(9,)`` ``w_c^j``: fingertips then palm keypoints."""
         return _per_keypoint(self.w_tip, self.w_palm, device=device)
@@ -154,33 +171,43 @@ def nearest_surface(
     return (w * torch.exp(-lam * d2)).sum(-1)
 
 
-def object_following(pos_err: torch.Tensor, rot_err: torch.Tensor, cfg: RewardConfig):
-    """Eq. 2 without the lift factor: ``(N, O)`` from position (m) and rotation (rad) errors."""
-    return cfg.w_obj_pos * torch.exp(-cfg.lambda_obj_pos * pos_err) + cfg.w_obj_rot * torch.exp(
-        -cfg.lambda_obj_rot * rot_err
-    )
+def object_terms(
+    pos_err: torch.Tensor, rot_err: torch.Tensor, cfg: RewardConfig
+) -> dict[str, torch.Tensor]:
+    """Eq. 2's unscaled sub-terms, ``(N, O)`` each, from position (m) and rotation (rad)
+    errors: ``position`` ``exp(−λ_pos e_pos)`` and ``rotation`` ``exp(−λ_rot e_rot)``."""
+    return {
+        "position": torch.exp(-cfg.lambda_obj_pos * pos_err),
+        "rotation": torch.exp(-cfg.lambda_obj_rot * rot_err),
+    }
 
 
-def imitation(
+def imitation_terms(
     wrist_pos_err: torch.Tensor,
     wrist_rot_err: torch.Tensor,
     joint_err: torch.Tensor,
     cfg: RewardConfig,
-) -> torch.Tensor:
-    """Eq. 3 (with the rotation error in the rotation term, the paper's typo fixed): ``(N,)``.
-
-    The wrist terms average over the hands; the finger term sums over the finger joints, or
-    averages with ``cfg.finger_term == "mean"``.
+) -> dict[str, torch.Tensor]:
+    """Eq. 3's unscaled sub-terms, ``(N,)`` each (with the rotation error in the rotation
+    term, the paper's typo fixed): ``wrist_position`` and ``wrist_rotation`` averaged over the
+    hands, ``fingers`` summed over the finger joints (averaged with ``cfg.finger_term ==
+    "mean"``).
 
     Args:
-        wrist_pos_err, wrist_rot_err: ``(N, H)`` metres and radians, averaged over hands.
+        wrist_pos_err, wrist_rot_err: ``(N, H)`` metres and radians.
         joint_err: ``(N, J)`` absolute finger-joint errors, radians.
     """
-    return (
-        cfg.w_imit_pos * torch.exp(-cfg.lambda_imit_pos * wrist_pos_err).mean(-1)
-        + cfg.w_imit_rot * torch.exp(-cfg.lambda_imit_rot * wrist_rot_err).mean(-1)
-        + cfg.w_imit_jnt * _reduce(torch.exp(-cfg.lambda_imit_jnt * joint_err), cfg.finger_term)
-    )
+    return {
+        "wrist_position": torch.exp(-cfg.lambda_imit_pos * wrist_pos_err).mean(-1),
+        "wrist_rotation": torch.exp(-cfg.lambda_imit_rot * wrist_rot_err).mean(-1),
+        "fingers": _reduce(torch.exp(-cfg.lambda_imit_jnt * joint_err), cfg.finger_term),
+    }
+
+
+def scaled(term: str, parts: dict[str, torch.Tensor], cfg: RewardConfig) -> torch.Tensor:
+    """``Σ_k scales["<term>.<k>"] · parts[k]``: a term from its unscaled sub-terms."""
+    scales = cfg.scales
+    return sum(scales[f"{term}.{k}"] * v for k, v in parts.items())
 
 
 def _reduce(x: torch.Tensor, how: str) -> torch.Tensor:

@@ -466,14 +466,15 @@ class TrackingTask:
             att = R.contact_attraction(kp, nrm, v, tt(self.prior[t]), w, 0.0, c.lambda_c)
             terms["contact"] = (att * lift_factor_c).mean(-1)
         if c.task:
-            fo = R.object_following(pos_err, rot_err, c) * (c.w_o1 + c.w_o2 * lift)
+            fo = R.scaled("object", R.object_terms(pos_err, rot_err, c), c)
+            fo = fo * (c.w_o1 + c.w_o2 * lift)
             terms["object"] = fo.mean(-1)
         if c.imitation:
             wr, wref = tt(s.wrist_poses), tt(ref.wrist_poses[t])
             wp = (wr[..., :3, 3] - wref[..., :3, 3]).norm(dim=-1)
             wrot = R.rotation_error(wr[..., :3, :3], wref[..., :3, :3])
             jerr = (tt(s.q[:, self.finger_all]) - tt(ref.q[t][:, self.finger_all])).abs()
-            terms["imitation"] = R.imitation(wp, wrot, jerr, c)
+            terms["imitation"] = R.scaled("imitation", R.imitation_terms(wp, wrot, jerr, c), c)
         total = sum(terms.values()) if terms else torch.zeros(self.num_envs)
         out = {k: v.numpy() for k, v in terms.items()}
         return total.numpy(), out, pos_err.max(-1).values.numpy(), rot_err.max(-1).values.numpy()
