@@ -120,7 +120,7 @@ def bench_views(size: tuple[int, int], frames: int = FRAMES) -> dict:
     moving its arms over a box on the table, as curated episodes show it."""
     import trimesh
 
-    from dexman import cameras
+    from dexman import cameras, video
     from dexman import robot as robot_mod
 
     robot = robot_mod.load(robot_mod.DEFAULT_ROBOT)
@@ -141,7 +141,7 @@ def bench_views(size: tuple[int, int], frames: int = FRAMES) -> dict:
             t0 = time.perf_counter()
             clip = cameras.render(scene, cam, q, poses)
             t1 = time.perf_counter()
-            cameras.encode_mp4(clip, Path(tmp) / f"{name}.mp4", FPS)
+            video.encode_mp4(clip, Path(tmp) / f"{name}.mp4", FPS)
             t2 = time.perf_counter()
             out[name] = (t1 - t0, t2 - t1, (Path(tmp) / f"{name}.mp4").stat().st_size)
     h, w = size

@@ -1,5 +1,6 @@
-"""Camera views of skill episodes: the simulated robot, object and table drawn by the geometry
-core's rasteriser, shaded so that a visuomotor policy can tell them apart, and encoded to mp4.
+"""The renderer: camera views of skill episodes, the simulated robot, object and table drawn by
+the geometry core's rasteriser, shaded so that a visuomotor policy can tell them apart (the
+dataset's camera features and ``dexman render`` both draw with :func:`draw`).
 
 Two cameras per episode (:func:`episode_cameras`):
 
@@ -13,25 +14,25 @@ Frames are ``(H, W, 3)`` uint8 RGB. Camera frames follow OpenCV (x right, y down
 
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
 from dexman import geom
+from dexman import robot as robot_mod
 from dexman.errors import InvalidInputError
 
 __all__ = [
     "CAMERAS",
     "Camera",
+    "RobotMesh",
     "Scene",
+    "default_camera",
     "draw",
-    "encode_mp4",
     "episode_cameras",
     "head_camera",
-    "read_mp4",
     "render",
+    "shade",
 ]
 
 CAMERAS = ("third_person", "head")
@@ -48,6 +49,74 @@ HEAD_PITCH = np.radians(55.0)
 """How far below the horizon the head camera looks."""
 HEAD_FOV = np.radians(87.0)
 """The head camera's horizontal field of view (a RealSense D435's colour camera)."""
+
+
+def _primitive(kind: str, size: np.ndarray):
+    import trimesh
+
+    if kind == "sphere":
+        return trimesh.creation.icosphere(subdivisions=1, radius=size[0])
+    if kind == "capsule":
+        return trimesh.creation.capsule(height=2 * size[1], radius=size[0], count=[8, 4])
+    if kind == "cylinder":
+        return trimesh.creation.cylinder(radius=size[0], height=2 * size[1], sections=10)
+    return trimesh.creation.box(extents=2 * size)
+
+
+class RobotMesh:
+    """The robot's primitives as one triangle mesh, posed by forward kinematics."""
+
+    def __init__(self, robot: robot_mod.Robot) -> None:
+        verts, faces, body = [], [], []
+        n = 0
+        for g in robot.geoms():
+            m = _primitive(g.kind, g.size)
+            v = m.vertices @ g.pose[:3, :3].T + g.pose[:3, 3]
+            verts.append(v)
+            faces.append(m.faces + n)
+            body.append(np.full(len(v), g.body))
+            n += len(v)
+        if not verts:
+            raise InvalidInputError(f"robot {robot.name}: no geometry to draw")
+        self.robot = robot
+        self.local = np.concatenate(verts)
+        self.faces = np.concatenate(faces).astype(np.int64)
+        self.body = np.concatenate(body)
+
+    def vertices(self, q: np.ndarray, base: np.ndarray | None = None) -> np.ndarray:
+        """``(V, 3)`` world vertices at joints ``q (dof,)``; ``base`` the robot-to-world pose."""
+        B = self.robot.fk(q)[self.body]  # (V, 4, 4)
+        v = np.einsum("vij,vj->vi", B[:, :3, :3], self.local) + B[:, :3, 3]
+        if base is not None:
+            v = v @ base[:3, :3].T + base[:3, 3]
+        return v
+
+
+def default_camera(target: np.ndarray, height: int = 360, width: int = 480):
+    """``(K (3, 3), T_world_cam (4, 4))``: a camera in front of and above the robot (which
+    faces +x), looking at ``target (3,)``; OpenCV axes (x right, y down, z forward)."""
+    eye = np.asarray(target) + np.array([0.75, -0.55, 0.45])
+    z = np.asarray(target) - eye
+    z /= np.linalg.norm(z)
+    x = np.cross(z, [0.0, 0.0, 1.0])
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    T = np.eye(4)
+    T[:3, 0], T[:3, 1], T[:3, 2], T[:3, 3] = x, y, z, eye
+    f = 0.5 * width / np.tan(0.5 * np.radians(55))
+    K = np.array([[f, 0, width / 2], [0, f, height / 2], [0, 0, 1.0]])
+    return K, T
+
+
+def shade(depth: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """``(H, W)`` Lambert factor in [0.35, 1] from a depth map's normals (head light)."""
+    H, W = depth.shape
+    u, v = np.meshgrid(np.arange(W), np.arange(H))
+    P = np.stack([(u - K[0, 2]) * depth / K[0, 0], (v - K[1, 2]) * depth / K[1, 1], depth], -1)
+    n = np.cross(np.gradient(P, axis=1), np.gradient(P, axis=0))
+    n /= np.maximum(np.linalg.norm(n, axis=-1, keepdims=True), 1e-12)
+    view = -P / np.maximum(np.linalg.norm(P, axis=-1, keepdims=True), 1e-12)
+    return 0.35 + 0.65 * np.abs(np.sum(n * view, axis=-1))
 
 
 @dataclass
@@ -102,8 +171,6 @@ def episode_cameras(meta: dict, robot, height: int, width: int) -> dict[str, Cam
         K[:2, 2] = (K0[:2, 2] + 0.5) * [sx, sy] - 0.5
         third = Camera(K, np.array(cam["T_world_cam"], float), height, width)
     else:
-        from dexman.render import default_camera
-
         target = (base[:3, 3] if base is not None else np.zeros(3)) + np.array([0.35, 0, 0.8])
         K, T = default_camera(target, height, width)
         third = Camera(K, T, height, width)
@@ -116,8 +183,6 @@ class Scene:
 
     def __init__(self, robot, vertices, faces, table: dict | None, base=None) -> None:
         import trimesh
-
-        from dexman.render import RobotMesh
 
         self.robot_mesh = rm = RobotMesh(robot)
         hand_bodies = [k for k, n in enumerate(robot.body_names) if n.startswith(("lh_", "rh_"))]
@@ -134,12 +199,11 @@ class Scene:
             self.table = (np.asarray(box.vertices), np.asarray(box.faces), T)
 
 
-def draw(scene: Scene, cam: Camera, q: np.ndarray, object_poses: np.ndarray) -> np.ndarray:
+def draw(scene: Scene, cam: Camera, q: np.ndarray, object_poses: np.ndarray, *, object_mask=False):
     """One ``(H, W, 3)`` uint8 RGB frame: the robot at joints ``q (dof,)`` (arms grey, hands
     blue), the object at each pose of ``object_poses (O, 4, 4)`` (orange) and the table
-    (brown), Lambert-shaded from the camera, on a light background."""
-    from dexman.render import shade
-
+    (brown), Lambert-shaded from the camera, on a light background. With ``object_mask``,
+    ``(frame, (H, W) bool)``: also the pixels where the objects are, seen or hidden."""
     H, W, K = cam.height, cam.width, cam.K
     T_cam_world = np.linalg.inv(cam.T_world_cam)
     depth = np.zeros((H, W))
@@ -147,67 +211,26 @@ def draw(scene: Scene, cam: Camera, q: np.ndarray, object_poses: np.ndarray) -> 
     rv = scene.robot_mesh.vertices(q, scene.base)
     layers = [(rv, faces, np.eye(4), rgb) for faces, rgb in scene.robot_parts if len(faces)]
     v, f = scene.object
+    n_robot = len(layers)
     layers += [(v, f, T, OBJECT_RGB) for T in object_poses]
+    objects = np.zeros((H, W), bool)
     if scene.table is not None:
         tv, tf, Tt = scene.table
         layers.append((tv, tf, Tt, TABLE_RGB))
-    for verts, faces, T, rgb in layers:
+    for k, (verts, faces, T, rgb) in enumerate(layers):
         r = geom.rasterize(verts, faces, T_cam_world @ T, K, H, W)
+        if n_robot <= k < n_robot + len(object_poses):
+            objects |= r.mask
         closer = r.mask & ((depth == 0) | (r.depth < depth))
         depth[closer] = r.depth[closer]
         color[closer] = rgb
     lam = shade(np.where(depth > 0, depth, 1.0), K)[..., None]
     img = np.where(depth[..., None] > 0, color * lam, color)
-    return (np.clip(img, 0, 1) * 255 + 0.5).astype(np.uint8)
+    frame = (np.clip(img, 0, 1) * 255 + 0.5).astype(np.uint8)
+    return (frame, objects) if object_mask else frame
 
 
 def render(scene: Scene, cam: Camera, q: np.ndarray, object_poses: np.ndarray) -> np.ndarray:
     """An episode's view: :func:`draw` at every frame of ``q (L, dof)`` and ``object_poses
     (L, O, 4, 4)`` → ``(L, H, W, 3)`` uint8 RGB."""
     return np.stack([draw(scene, cam, q[t], object_poses[t]) for t in range(len(q))])
-
-
-def encode_mp4(frames: np.ndarray, path: str | os.PathLike, fps: float, crf: int = 23) -> dict:
-    """Encodes ``frames (N, H, W, 3)`` uint8 RGB to an H.264 (yuv420p) mp4 at ``fps`` with
-    PyAV; returns the stream's ``video.*`` info as LeRobot records it."""
-    import fractions
-
-    import av
-
-    frames = np.asarray(frames)
-    if frames.ndim != 4 or frames.shape[-1] != 3 or frames.dtype != np.uint8:
-        raise InvalidInputError(f"frames: expected (N, H, W, 3) uint8, got {frames.shape}")
-    H, W = frames.shape[1:3]
-    if H % 2 or W % 2:
-        raise InvalidInputError(f"frames: yuv420p needs an even height and width, got {H}×{W}")
-    rate = fractions.Fraction(fps).limit_denominator(1001)
-    with av.open(str(path), "w", format="mp4") as out:
-        stream = out.add_stream("libx264", rate=rate)
-        stream.width, stream.height, stream.pix_fmt = W, H, "yuv420p"
-        stream.options = {"crf": str(crf), "g": "2", "preset": "veryfast"}
-        for img in frames:
-            for packet in stream.encode(av.VideoFrame.from_ndarray(img, format="rgb24")):
-                out.mux(packet)
-        for packet in stream.encode():
-            out.mux(packet)
-    return {
-        "video.height": H,
-        "video.width": W,
-        "video.codec": "h264",
-        "video.pix_fmt": "yuv420p",
-        "video.is_depth_map": False,
-        "video.fps": float(fps),
-        "video.channels": 3,
-        "has_audio": False,
-    }
-
-
-def read_mp4(path: str | os.PathLike) -> np.ndarray:
-    """Every frame of an mp4 as ``(N, H, W, 3)`` uint8 RGB (PyAV)."""
-    import av
-
-    try:
-        with av.open(str(Path(path))) as f:
-            return np.stack([fr.to_ndarray(format="rgb24") for fr in f.decode(video=0)])
-    except (OSError, av.FFmpegError) as exc:
-        raise InvalidInputError(f"{path}: not a readable video ({exc})") from exc

@@ -414,7 +414,7 @@ class DatasetWriter:
         """Writes the episodes' files from file index ``nxt`` on; ``info.json`` last."""
         import pyarrow as pa
 
-        from dexman.cameras import encode_mp4
+        from dexman.video import encode_mp4
 
         info = self.info or {}
         ep0, start = int(info.get("total_episodes", 0)), int(info.get("total_frames", 0))

@@ -98,7 +98,7 @@ class SkillDataset:
     def video(self, k: int, key: str) -> np.ndarray:
         """Episode ``k``'s camera view ``key`` (e.g. ``observation.images.head``), decoded:
         ``(L, H, W, 3)`` uint8 RGB."""
-        from dexman.cameras import read_mp4
+        from dexman.video import read_mp4
 
         if key not in _video_keys(self.info):
             raise InvalidInputError(f"key: {key!r} is not one of {_video_keys(self.info)}")
