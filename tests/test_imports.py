@@ -88,3 +88,27 @@ def test_no_module_imports_back_what_imports_it():
 
 def test_the_circle_finder_finds_a_circle():
     assert _circles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
+
+
+def _reaches(graph: dict[str, set[str]], start: str) -> set[str]:
+    seen, todo = set(), [start]
+    while todo:
+        for w in graph[todo.pop()] - seen:
+            seen.add(w)
+            todo.append(w)
+    return seen
+
+
+def test_storage_sits_below_rendering_and_the_executors_below_what_they_run():
+    graph = _graph()
+    below_datasets = _reaches(graph, "dexman.datasets")
+    assert not below_datasets & {"dexman.cameras", "dexman.render"}, below_datasets
+    assert "dexman.video" in below_datasets
+    assert not _reaches(graph, "dexman.executors") & {"dexman.curate", "dexman.stages"}
+    assert "dexman.datasets" not in _reaches(graph, "dexman.cameras")
+
+
+def test_no_module_is_over_500_lines():
+    long = {p.relative_to(PACKAGE).as_posix(): n for p in PACKAGE.rglob("*.py")
+            if (n := len(p.read_text().splitlines())) > 500}  # fmt: skip
+    assert long == {}

@@ -177,6 +177,11 @@ def episode_cameras(meta: dict, robot, height: int, width: int) -> dict[str, Cam
     return {"third_person": third, "head": head_camera(robot, base, height, width)}
 
 
+def hand_bodies(robot) -> list[int]:
+    """The indices of the robot's hand bodies (drawn blue): those named ``lh_*`` / ``rh_*``."""
+    return [k for k, n in enumerate(robot.body_names) if n.startswith(("lh_", "rh_"))]
+
+
 class Scene:
     """What the cameras see of an episode: the robot's primitives (posed by its joints), the
     object mesh (posed per frame) and the table box (static)."""
@@ -185,8 +190,7 @@ class Scene:
         import trimesh
 
         self.robot_mesh = rm = RobotMesh(robot)
-        hand_bodies = [k for k, n in enumerate(robot.body_names) if n.startswith(("lh_", "rh_"))]
-        on_hand = np.isin(rm.body[rm.faces[:, 0]], hand_bodies)
+        on_hand = np.isin(rm.body[rm.faces[:, 0]], hand_bodies(robot))
         # Hands and arms as two meshes over the same vertices, so each gets its colour.
         self.robot_parts = [(rm.faces[~on_hand], ROBOT_RGB), (rm.faces[on_hand], HAND_RGB)]
         self.object = (np.asarray(vertices, float), np.asarray(faces, np.int64))

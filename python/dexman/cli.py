@@ -1,5 +1,5 @@
-"""The ``dexman`` command line: ``curate``, ``inspect``, ``render``, ``synth``, ``perceive``,
-``train``, ``evaluate``.
+"""The ``dexman`` command line: ``curate``, ``inspect``, ``render``, ``view``, ``synth``,
+``perceive``, ``train``, ``evaluate``.
 
 Errors the user can act on (bad paths, unreadable demos, bad specs) print one line naming the
 file and exit with status 2; nothing is left half-written.
@@ -278,6 +278,17 @@ def _render(args) -> int:
     return 0
 
 
+def _view(args) -> int:
+    from dexman import datasets, view
+
+    ds = datasets.load(args.dataset)
+    out = args.out or f"episode_{args.episode}.rrd"
+    print(f"wrote {view.write_recording(ds, args.episode, out)}")
+    if args.serve:
+        view.serve(out, web_port=args.web_port, grpc_port=args.grpc_port)
+    return 0
+
+
 def _positive(kind):
     """An argparse type: a number of ``kind`` greater than 0."""
 
@@ -331,6 +342,14 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("--out", required=True)
     r.add_argument("--no-demo", action="store_true", help="draw the simulation only")
     r.set_defaults(run=_render)
+    v = sub.add_parser("view", help="an episode as a 3-D rerun recording (.rrd)")
+    v.add_argument("dataset")
+    v.add_argument("--episode", type=int, default=0)
+    v.add_argument("--out", help="the .rrd file (default: episode_K.rrd here)")
+    v.add_argument("--serve", action="store_true", help="then serve it to rerun's web viewer")
+    v.add_argument("--web-port", type=_positive(int), default=9090)
+    v.add_argument("--grpc-port", type=_positive(int), default=9876)
+    v.set_defaults(run=_view)
     s = sub.add_parser("synth", help="write a synthetic demo with ground truth")
     s.add_argument(
         "spec",
