@@ -19,7 +19,8 @@ $(PY):
 # keeps the torch the project resolved instead of downloading another. Its transforms are
 # pure Python and work on the newer torch. LeRobot decodes video features with torchcodec,
 # which loads FFmpeg's shared libraries from the system: installed from Debian when missing
-# (as root); without them the tests that decode through LeRobot say so and skip.
+# (as root); without them the tests that decode through LeRobot say so and skip. Chromium
+# (Debian's, headless) takes the screenshot of rerun's web viewer in tests/test_view.py.
 TORCHVISION ?= torchvision==0.29.2
 TORCHCODEC ?= torchcodec==0.17.0
 # torchcodec imports without FFmpeg and loads its libraries at the first decode; this loads them.
@@ -34,6 +35,12 @@ $(STAMP): $(PY) $(SOURCES)
 			 { apt-get update -qq >/dev/null 2>&1 && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends $(FFMPEG_LIBS) >/dev/null 2>&1; }) || \
 			echo "note: FFmpeg's libraries could not be installed; LeRobot video decoding is skipped"; \
 		else echo "note: no FFmpeg libraries for torchcodec; LeRobot video decoding is skipped"; fi; }
+	@command -v chromium >/dev/null || { \
+		if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
+			(DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends chromium >/dev/null 2>&1 || \
+			 { apt-get update -qq >/dev/null 2>&1 && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends chromium >/dev/null 2>&1; }) || \
+			echo "note: chromium could not be installed; the web viewer's screenshot test is skipped"; \
+		else echo "note: no chromium; the web viewer's screenshot test is skipped"; fi; }
 	@touch $(STAMP) $(STAMP_RUNTIME)
 
 $(STAMP_RUNTIME): $(PY) $(SOURCES)

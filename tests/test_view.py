@@ -61,3 +61,55 @@ def test_an_episode_is_a_recording_of_the_robot_the_object_the_human_and_the_rew
 def test_view_names_a_missing_episode(tmp_path, skills, capsys):  # noqa: F811
     assert cli.main(["view", str(skills), "--episode", "99", "--out", str(tmp_path / "x")]) == 2
     assert "episode" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_the_served_viewer_shows_the_robot_and_the_object(tmp_path, skills):  # noqa: F811
+    import os
+    import subprocess
+    import sys
+
+    import cv2
+
+    from tests import _browser
+
+    if _browser.chromium() is None:
+        pytest.skip("no chromium (make install puts Debian's there)")
+    pytest.importorskip("websockets")
+    web, grpc = _browser.free_port(), _browser.free_port()
+    cmd = [
+        sys.executable,
+        "-m",
+        "dexman.cli",
+        "view",
+        str(skills),
+        "--episode",
+        "0",
+        "--out",
+        str(tmp_path / "ep.rrd"),
+        "--serve",
+        "--web-port",
+        str(web),
+        "--grpc-port",
+        str(grpc),
+    ]
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    server = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True, env=env)
+    try:
+        line = ""
+        while "web viewer" not in line:
+            line = server.stdout.readline()
+            assert line, "dexman view --serve ended before serving"
+        url = line.split(": ", 1)[1].split()[0]
+        png = _browser.screenshot(url, wait=60.0)
+    finally:
+        server.terminate()
+        server.wait(30)
+    (tmp_path / "viewer.png").write_bytes(png)
+    img = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR)
+    h, s, v = cv2.split(cv2.cvtColor(img, cv2.COLOR_BGR2HSV).astype(int))
+    # The object is orange, the hands blue, the table brown (dexman.cameras' colours), shaded.
+    orange = ((h >= 8) & (h <= 22) & (s > 150) & (v > 150)).sum()
+    blue = ((h >= 100) & (h <= 115) & (s > 80) & (v > 120)).sum()
+    brown = ((h >= 8) & (h <= 20) & (s > 80) & (s <= 150) & (v > 60) & (v < 170)).sum()
+    assert orange > 200 and blue > 1000 and brown > 20_000, (orange, blue, brown)

@@ -79,6 +79,7 @@ def write_recording(dataset, episode: int, out: str | os.PathLike) -> Path:
     out.parent.mkdir(parents=True, exist_ok=True)
     rec = rr.RecordingStream("dexman", recording_id=f"{dataset.root.name}/episode_{episode}")
     rec.save(out)
+    rec.send_blueprint(_blueprint(poses[0, 0, :3, 3]))
     rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
     table = meta.get("table")
     if table:
@@ -174,17 +175,37 @@ def write_recording(dataset, episode: int, out: str | os.PathLike) -> Path:
     return out
 
 
+def _blueprint(target: np.ndarray):
+    """The layout: the scene large, looked at from the front and above like the demo's default
+    camera (:func:`dexman.cameras.default_camera`), the rewards and the errors below it."""
+    import rerun.blueprint as rrb
+
+    eye = np.asarray(target, float) + np.array([0.75, -0.55, 0.45])
+    scene = rrb.Spatial3DView(
+        origin="world",
+        name="scene",
+        eye_controls=rrb.EyeControls3D(position=eye, look_target=target, eye_up=[0, 0, 1]),
+    )
+    plots = rrb.Horizontal(
+        rrb.TimeSeriesView(origin="reward", name="rewards"),
+        rrb.TimeSeriesView(origin="error", name="object errors"),
+    )
+    return rrb.Blueprint(rrb.Vertical(scene, plots, row_shares=[3, 1]), collapse_panels=True)
+
+
 def serve(path: str | os.PathLike, web_port: int = 9090, grpc_port: int = 9876, log=print):
     """Serves the recording ``path`` to rerun's web viewer on ``web_port`` (the page) and
     ``grpc_port`` (the data), until interrupted."""
     import time
+    import urllib.parse
 
     rr = _rr()
     rec = rr.RecordingStream("dexman")
     uri = rec.serve_grpc(grpc_port=grpc_port)
     rec.log_file_from_path(path)
     rr.serve_web_viewer(web_port=web_port, open_browser=False, connect_to=uri)
-    log(f"rerun's web viewer: http://localhost:{web_port}/?url={uri} (Ctrl-C stops)")
+    page = f"http://localhost:{web_port}/?url={urllib.parse.quote(uri, safe='')}"
+    log(f"rerun's web viewer: {page} (Ctrl-C stops)")
     try:
         while True:
             time.sleep(1.0)
