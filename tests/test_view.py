@@ -58,6 +58,16 @@ def test_an_episode_is_a_recording_of_the_robot_the_object_the_human_and_the_rew
     assert any(r.get("LineStrips3D:strips") for r in ent["/world/contacts"]["frames"])
 
 
+def test_a_training_runs_rollout_is_a_recording_too(tmp_path, skills):  # noqa: F811
+    run = next(p.parent for p in (skills / ".work").rglob("task.npz"))
+    out = tmp_path / "run.rrd"
+    assert cli.main(["view", str(run), "--out", str(out)]) == 0
+    ent = _chunks(out)
+    n = len(ent["/world/object"]["frames"])
+    assert n > 1 and len(ent["/reward/total"]["frames"]) == n
+    assert len(ent["/world/human/left"]["frames"]) == n
+
+
 def test_view_names_a_missing_episode(tmp_path, skills, capsys):  # noqa: F811
     assert cli.main(["view", str(skills), "--episode", "99", "--out", str(tmp_path / "x")]) == 2
     assert "episode" in capsys.readouterr().err

@@ -281,9 +281,14 @@ def _render(args) -> int:
 def _view(args) -> int:
     from dexman import datasets, view
 
-    ds = datasets.load(args.dataset)
-    out = args.out or f"episode_{args.episode}.rrd"
-    print(f"wrote {view.write_recording(ds, args.episode, out)}")
+    src = Path(args.source)
+    if (src / "config.json").is_file() and (src / "task.npz").is_file():  # a training run
+        skill, default = view.from_run(src, seed=args.seed), "rollout.rrd"
+    else:
+        skill = view.from_dataset(datasets.load(src), args.episode)
+        default = f"episode_{args.episode}.rrd"
+    out = args.out or default
+    print(f"wrote {view.write_recording(skill, out)}")
     if args.serve:
         view.serve(out, web_port=args.web_port, grpc_port=args.grpc_port)
     return 0
@@ -342,10 +347,11 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("--out", required=True)
     r.add_argument("--no-demo", action="store_true", help="draw the simulation only")
     r.set_defaults(run=_render)
-    v = sub.add_parser("view", help="an episode as a 3-D rerun recording (.rrd)")
-    v.add_argument("dataset")
-    v.add_argument("--episode", type=int, default=0)
-    v.add_argument("--out", help="the .rrd file (default: episode_K.rrd here)")
+    v = sub.add_parser("view", help="an episode (or a run's rollout) as a rerun recording (.rrd)")
+    v.add_argument("source", help="a skill dataset, or a training run (one rollout of its policy)")
+    v.add_argument("--episode", type=int, default=0, help="the dataset's episode")
+    v.add_argument("--seed", type=int, default=0, help="the run's evaluation start")
+    v.add_argument("--out", help="the .rrd file (default: episode_K.rrd or rollout.rrd here)")
     v.add_argument("--serve", action="store_true", help="then serve it to rerun's web viewer")
     v.add_argument("--web-port", type=_positive(int), default=9090)
     v.add_argument("--grpc-port", type=_positive(int), default=9876)
