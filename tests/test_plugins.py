@@ -114,3 +114,30 @@ def test_a_plugin_with_a_bad_name_or_import_is_named(tmp_path, monkeypatch):
     (info / "entry_points.txt").write_text("[dexman.estimators]\nnokind = no_such_mod:X\n")
     with pytest.raises(DexmanError, match=r"<kind>\.<name>"):
         estimators.names("hands")
+
+
+def test_a_robot_plugin_is_loaded_by_its_name(tmp_path, monkeypatch):
+    from dexman import robot
+    from dexman.errors import RobotModelError
+
+    site = tmp_path / "site"
+    (site / "dexman_robot_fixture").mkdir(parents=True)
+    (site / "dexman_robot_fixture" / "__init__.py").write_text(
+        "from dexman.robot import _builtin_path\n\n\n"
+        "def path():\n    return _builtin_path('g1_shadow')\n\n\n"
+        "def nowhere():\n    return '/no/such/robot.xml'\n"
+    )
+    info = site / "dexman_robot_fixture-0.1.dist-info"
+    info.mkdir()
+    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: dexman-robot-fixture\n"
+                                   "Version: 0.1\n")  # fmt: skip
+    (info / "entry_points.txt").write_text(
+        "[dexman.robots]\nmy_g1 = dexman_robot_fixture:path\nlost = dexman_robot_fixture:nowhere\n"
+    )
+    monkeypatch.syspath_prepend(str(site))
+    r = robot.load("my_g1")
+    assert r.name == "my_g1" and r.dof == robot.load("g1_shadow").dof
+    with pytest.raises(RobotModelError, match=r"lost.*no file"):
+        robot.load("lost")
+    with pytest.raises(RobotModelError, match="plugin"):
+        robot.load("nobody")

@@ -382,9 +382,36 @@ class Robot:
         return IkResult(q, pe, re, ok, hand_ok)
 
 
+ROBOT_ENTRY_POINTS = "dexman.robots"
+"""The entry-point group of robot plugins: an installed package names a robot and points at a
+function that returns its description's path (MJCF or URDF), e.g.
+``"my_g1" = "my_package.robots:my_g1_path"``. Found in every process (curate's workers too)."""
+
+
+def _plugin_path(name: str) -> Path | None:
+    """The description path of the robot plugin ``name``, or None when there is none."""
+    from importlib.metadata import entry_points
+
+    eps = [ep for ep in entry_points(group=ROBOT_ENTRY_POINTS) if ep.name == name]
+    if not eps:
+        return None
+    try:
+        target = eps[0].load()
+        path = Path(target() if callable(target) else target)
+    except Exception as exc:  # the plugin's own failure: name the plugin
+        raise RobotModelError(
+            f"robot {name!r}: its plugin {eps[0].value} ({ROBOT_ENTRY_POINTS}) does not give a "
+            f"description: {type(exc).__name__}: {exc}"
+        ) from exc
+    if not path.is_file():
+        raise RobotModelError(f"robot {name!r}: its plugin {eps[0].value} gives {path}, no file")
+    return path
+
+
 def load(name_or_path: str | os.PathLike) -> Robot:
-    """Loads a robot: a built-in name (:data:`BUILTIN_ROBOTS`, e.g. ``"g1_shadow"``) or the path
-    of an MJCF (``.xml``) or URDF (``.urdf``) file.
+    """Loads a robot: a built-in name (:data:`BUILTIN_ROBOTS`, e.g. ``"g1_shadow"``), a plugin's
+    name (:data:`ROBOT_ENTRY_POINTS`), or the path of an MJCF (``.xml``) or URDF (``.urdf``)
+    file.
 
     Raises:
         RobotModelError: the file is missing or cannot be read; the message says why.
@@ -394,9 +421,15 @@ def load(name_or_path: str | os.PathLike) -> Robot:
         return Robot(_core.RobotModel.from_file(str(path)), str(name_or_path), path)
     path = Path(name_or_path)
     if not path.is_file():
-        raise RobotModelError(
-            f"{path}: no such file, and not a built-in robot (one of {BUILTIN_ROBOTS})"
-        )
+        plugin = _plugin_path(str(name_or_path))
+        if plugin is None:
+            raise RobotModelError(
+                f"{path}: no such file, and not a built-in robot (one of {BUILTIN_ROBOTS}) or a "
+                f"plugin's ({ROBOT_ENTRY_POINTS})"
+            )
+        robot = load(plugin)
+        robot.name = str(name_or_path)
+        return robot
     if path.suffix.lower() == ".urdf":
         core = _core.RobotModel.from_string(_urdf_to_mjcf(path), str(path))
     else:
