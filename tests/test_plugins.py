@@ -91,6 +91,32 @@ def test_an_estimator_registered_in_code_reaches_the_workers(tmp_path, plugin, d
     assert pids and os.getpid() not in pids
 
 
+@pytest.mark.slow
+def test_plugins_reach_ray_workers(tmp_path, plugin, demo_src, monkeypatch):  # noqa: F811
+    """A local Ray's workers: the installed plugin (its folder on their PYTHONPATH, as a
+    site-packages folder is) and one registered in code."""
+    ray = pytest.importorskip("ray")
+    site = str(plugin.parent / "site")
+    here = Path(__file__).parent  # CodeMasks's module, importable on the workers as for a user's
+    path = [site, str(here), str(here.parent), os.environ.get("PYTHONPATH", "")]
+    monkeypatch.setenv("PYTHONPATH", os.pathsep.join(path))
+    estimators.register("masks", "code-marking", CodeMasks)
+    try:
+        for name in ("marking", "code-marking"):
+            cfg = curate.CurateConfig.from_dict({**CONFIG, "perception": {"masks": name}})
+            videos = videos_with(tmp_path / name, demo_src)
+            report = curate.curate(videos, tmp_path / name / "ds", cfg, executor="ray",
+                                   workers=1, log=lambda m: None)  # fmt: skip
+            (row,) = report["rows"]
+            assert row["error"] is None and row["provenance"]["masks"].startswith(f"{name}:")
+    finally:
+        ray.shutdown()
+        estimators._REGISTRY["masks"].pop("code-marking")
+    for prefix in ("plugin", "code"):
+        pids = {int(p.name.split("-")[1]) for p in plugin.glob(f"{prefix}-*")}
+        assert pids and os.getpid() not in pids, prefix
+
+
 def test_an_estimator_that_cannot_reach_the_workers_is_named(tmp_path, demo_src):  # noqa: F811
     estimators.register("masks", "local-only", lambda model=None, device="cpu": None)
     try:

@@ -211,6 +211,11 @@ def _init_ray(ray, address: str | None, num_cpus: int, timeout: float) -> None:
         ray.init(num_cpus=num_cpus, log_to_driver=True, include_dashboard=False)
 
 
+def _call(task, *args, **kwargs):
+    """``task(*args, **kwargs)``: a Ray task's body."""
+    return task(*args, **kwargs)
+
+
 def run_ray(jobs, task, dead, workers: int, threads: int, address: str | None, emit, finish,
             timeout: float = 60.0) -> None:  # fmt: skip
     """One Ray task per demo; a task that raises or whose worker dies fails only its demo.
@@ -222,11 +227,12 @@ def run_ray(jobs, task, dead, workers: int, threads: int, address: str | None, e
         raise DexmanError("--executor ray needs Ray: pip install 'dexman[ray]'") from exc
     if not ray.is_initialized():
         _init_ray(ray, address, workers * threads, timeout)
-    remote = ray.remote(num_cpus=threads, max_retries=0)(task)
+    # Ray takes a function or a class, not a partial: the task rides along as an argument.
+    remote = ray.remote(num_cpus=threads, max_retries=0)(_call)
     refs = {}
     for j in jobs:
         j["launched"] = time.perf_counter()
-        args = (j["path"], j["name"], j["work"], j["config"], threads)
+        args = (task, j["path"], j["name"], j["work"], j["config"], threads)
         refs[remote.remote(*args, digest=j.get("digest", ""))] = j
     while refs:
         ready, _ = ray.wait(list(refs), num_returns=1)

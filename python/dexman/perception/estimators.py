@@ -24,7 +24,7 @@ They are found in every process that creates an estimator (curate's spawned work
 workers included) and loaded when first created; a name registered in code wins over an entry
 point of the same name. Estimators registered in code (:func:`register`) are also handed to
 curate's workers (:func:`registered`, :func:`restore`), as long as their factories pickle (a
-class or function at a module's top level).
+class or function at a module's top level) and, on a Ray cluster, their module imports there.
 
 The ``transformers`` adapters (``pip install 'dexman[estimators]'``) read their weights with
 ``from_pretrained``: from a local folder (``config.json``, the weights and the preprocessor's
