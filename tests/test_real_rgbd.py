@@ -118,11 +118,16 @@ def test_a_hand_of_the_wrong_size_is_sized_and_placed_on_the_depth():
             depth[t, v[j] - 1 : v[j] + 2, u[j] - 1 : u[j] + 2] = true[t, 1, j, 2] - FINGER_RADIUS
     seen = true * 0.9 * (1 + jitter)[:, None, None, None]  # same image, wrong size and distance
     placed, corr, scales = place_hands_on_depth(seen, valid, depth, K)
-    assert scales[0] == 1.0 and scales[1] == pytest.approx(1 / 0.9, rel=0.01)
+    assert np.isnan(scales[0]) and scales[1] == pytest.approx(1 / 0.9, rel=0.01)
     assert np.isnan(corr[:, 0]).all() and np.isfinite(corr[:, 1]).all()
     assert np.median(np.abs(corr[:, 1])) < 0.01
     err = np.linalg.norm(placed[:, 1] - true[:, 1], axis=-1)
     assert np.median(err) < 0.01, np.median(err)
+    # A "hand" half a person's (no hand is): placed, not sized.
+    placed, corr, scales = place_hands_on_depth(true * 2.0, valid, depth, K)
+    assert scales[1] == pytest.approx(0.5, rel=0.01)
+    assert np.allclose(placed[:, 1] - placed[:, 1].mean(1, keepdims=True),
+                       2.0 * (true[:, 1] - true[:, 1].mean(1, keepdims=True)))  # fmt: skip
 
 
 POLYGONS = Path(__file__).parent / "fixtures" / "task_3_masks.json"

@@ -40,6 +40,7 @@ from dexman.errors import DemoError
 from dexman.perception import estimators
 from dexman.perception.align import align_scene, facing, scene_axes, table_plane
 from dexman.perception.depth import (
+    HAND_SCALES,
     align_depth_chunks,
     depth_lag,
     disparity_to_depth,
@@ -192,9 +193,12 @@ def _place_hands(hands, valid, depth, K, prov, notes):
     hands, shift, sizes = place_hands_on_depth(hands, valid, depth, K)
     moved = np.isfinite(shift)
     if moved.any():
+        lo, hi = HAND_SCALES
         sized = ", ".join(
-            f"the {side} ×{sizes[h]:.3f}" for h, side in enumerate(("left", "right"))
-            if moved[:, h].any()
+            (f"the {side} ×{sizes[h]:.3f}" if lo <= sizes[h] <= hi
+             else f"the {side} not sized (its depth says ×{sizes[h]:.2f}, outside {lo}–{hi})"
+             if np.isfinite(sizes[h]) else f"the {side} not sized (too few detections)")
+            for h, side in enumerate(("left", "right")) if moved[:, h].any()
         )  # fmt: skip
         corr = np.abs(shift[moved]) * 100
         prov["hands"] += (

@@ -269,9 +269,10 @@ def place_hands_on_depth(
        pixel; the median of the ratios within ``agree`` metres (in depth) of the median
        (keypoints hidden by the object or by the hand itself see a nearer surface) when at
        least ``min_keypoints`` agree. The hand's scale is the median of its detections'
-       ratios (with at least ``min_detections`` of them, else 1), clipped to
-       :data:`HAND_SCALES`; the hand is scaled by it about the camera centre, which leaves its
-       image unchanged.
+       ratios (with at least ``min_detections`` of them); within :data:`HAND_SCALES` the hand
+       is scaled by it about the camera centre, which leaves its image unchanged; outside, it
+       is left unscaled (no person's hand is that size: the intrinsics or the depth are off, or
+       the detection is not of the hand the depth sees).
     2. Per detection, the remaining offset ``depth + FINGER_RADIUS − z`` (median of the
        agreeing keypoints, as above) moves the hand along the ray through its centroid: this
        per-frame correction is what the detection and the depth still disagree by.
@@ -282,12 +283,13 @@ def place_hands_on_depth(
 
     Returns:
         The placed hands ``(T, 2, 21, 3)``, the per-frame corrections ``(T, 2)`` along camera
-        z after the scale (metres; NaN where a hand was not moved) and the scales ``(2,)``
-        (left, right; 1 where a hand was not scaled).
+        z after the scale (metres; NaN where a hand was not moved) and the fitted scales
+        ``(2,)`` (left, right; NaN without enough detections; applied only within
+        :data:`HAND_SCALES`).
     """
     out = np.array(hands, np.float64, copy=True)
     shift = np.full(valid.shape, np.nan)
-    scales = np.ones(2)
+    scales = np.full(2, np.nan)
     _, H, W = depth.shape
 
     def agreeing(kp, t):
@@ -316,8 +318,9 @@ def place_hands_on_depth(
             if got is not None:
                 ratios.append(float(np.median(got[0] / got[1])))
         if len(ratios) >= min_detections:
-            scales[h] = float(np.clip(np.median(ratios), *HAND_SCALES))
-            out[:, h] *= scales[h]
+            scales[h] = float(np.median(ratios))
+            if HAND_SCALES[0] <= scales[h] <= HAND_SCALES[1]:
+                out[:, h] *= scales[h]
     for t, h in zip(*np.nonzero(valid), strict=True):
         got = agreeing(out[t, h], t)
         if got is None:
