@@ -88,19 +88,21 @@ class ActorCritic(nn.Module):
             self.actor[-1].weight.mul_(0.01)
             self.actor[-1].bias.zero_()
 
-    def dist(self, obs: torch.Tensor):
-        x = self.norm(obs)
+    def dist(self, obs: torch.Tensor, normalised: bool = False):
+        """The action distribution and its mean at ``obs`` (``normalised``: already through
+        :attr:`norm`, so that one normalisation serves the actor and the critic)."""
+        x = obs if normalised else self.norm(obs)
         mu = self.actor(x)
         return torch.distributions.Normal(mu, self.log_std.exp().expand_as(mu)), mu
 
-    def value(self, obs: torch.Tensor) -> torch.Tensor:
+    def value(self, obs: torch.Tensor, normalised: bool = False) -> torch.Tensor:
         """Normalised value."""
-        return self.critic(self.norm(obs)).squeeze(-1)
+        return self.critic(obs if normalised else self.norm(obs)).squeeze(-1)
 
-    def value_denorm(self, obs: torch.Tensor) -> torch.Tensor:
+    def value_denorm(self, obs: torch.Tensor, normalised: bool = False) -> torch.Tensor:
         """Value in reward units."""
         vn = self.value_norm
-        return self.value(obs) * (vn.var.sqrt() + 1e-8) + vn.mean
+        return self.value(obs, normalised) * (vn.var.sqrt() + 1e-8) + vn.mean
 
     @torch.no_grad()
     def act(self, obs: torch.Tensor, deterministic: bool = False) -> torch.Tensor:
@@ -146,10 +148,11 @@ class PPO:
         self.model.norm.update(self.obs)
         for k in range(c.horizon):
             with torch.no_grad():
-                d, _ = self.model.dist(self.obs)
+                x = self.model.norm(self.obs)
+                d, _ = self.model.dist(x, normalised=True)
                 a = d.sample()
                 obs[k], act[k], logp[k] = self.obs, a, d.log_prob(a).sum(-1)
-                val[k] = self.model.value_denorm(self.obs)
+                val[k] = self.model.value_denorm(x, normalised=True)
             self.obs, r, dn, info = env.step(a)
             rew[k], done[k] = r, dn.float()
             infos.append(info)
@@ -188,6 +191,9 @@ class PPO:
         adv = (adv - adv.mean()) / (adv.std() + 1e-8)
         for g in self.opt.param_groups:
             g["lr"] = self._lr()
+        # The normalisation is fixed during the update: once for the batch, not per pass.
+        with torch.no_grad():
+            obs = self.model.norm(obs)
         n = len(obs)
         mb = min(c.minibatch, n)
         stats = {"loss/policy": 0.0, "loss/value": 0.0, "loss/bounds": 0.0, "kl": 0.0}
@@ -196,12 +202,13 @@ class PPO:
             perm = torch.randperm(n)
             for i in range(0, n - mb + 1, mb):
                 idx = perm[i : i + mb]
-                d, mu = self.model.dist(obs[idx])
+                x = obs[idx]
+                d, mu = self.model.dist(x, normalised=True)
                 logp = d.log_prob(act[idx]).sum(-1)
                 ratio = (logp - old_logp[idx]).exp()
                 a = adv[idx]
                 pl = -torch.min(ratio * a, ratio.clamp(1 - c.clip, 1 + c.clip) * a).mean()
-                v = self.model.value(obs[idx])
+                v = self.model.value(x, normalised=True)
                 v_clip = old_val[idx] + (v - old_val[idx]).clamp(-c.clip, c.clip)
                 vl = torch.max((v - ret[idx]) ** 2, (v_clip - ret[idx]) ** 2).mean()
                 bl = ((mu - 1.1).clamp_min(0) ** 2 + (mu + 1.1).clamp_max(0) ** 2).sum(-1).mean()
