@@ -636,3 +636,72 @@ def test_a_recording_of_frames_depth_intrinsics_and_a_box_goes_through(tmp_path)
     assert prov["mesh"].startswith("reconstructed") and "box.json" in prov["masks"]
     # Evaluated (the clip's open hand is not the rendered grasp, so no success is asked for).
     assert 0.0 <= row["success_rate"] <= 1.0 and row["baseline_success_rate"] is not None
+
+
+def _worker_raylets() -> list[int]:
+    """The pids of this machine's Ray worker-node raylets (those offering CPUs), in start
+    order."""
+    found = []
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            cmd = (d / "cmdline").read_bytes().decode(errors="replace").split("\0")
+        except OSError:
+            continue
+        if cmd and cmd[0].endswith("raylet/raylet"):
+            res = next((c for c in cmd if c.startswith("--static_resource_list=")), "")
+            if ",CPU," in f",{res.split('=', 1)[-1]}":
+                found.append((d.stat().st_ctime, int(d.name)))
+    return [pid for _, pid in sorted(found)]
+
+
+@pytest.mark.slow
+def test_a_ray_cluster_that_loses_a_node_finishes_the_batch(tmp_path, demo_src):
+    """A head and two worker nodes (separate ``ray start`` processes, one CPU each); one
+    worker node is killed while it runs a demo: the run finishes, every demo is in the
+    dataset exactly once, and the report names the demo that ran again."""
+    import signal
+    import subprocess
+    import sys
+    import threading
+
+    ray = pytest.importorskip("ray")
+    ray_cli = str(Path(sys.executable).parent / "ray")
+    from tests._browser import free_port
+
+    port = free_port()
+    start = [ray_cli, "start", "--disable-usage-stats"]
+    subprocess.run([*start, "--head", f"--port={port}", "--num-cpus=0",
+                    "--include-dashboard=false"], check=True, capture_output=True)  # fmt: skip
+    try:
+        for n in ("a", "b"):
+            subprocess.run([*start, f"--address=127.0.0.1:{port}", "--num-cpus=1",
+                            f"--node-name=node_{n}"], check=True, capture_output=True)  # fmt: skip
+        videos, out = videos_with(tmp_path, demo_src, ("d0", "d1", "d2")), tmp_path / "ds"
+        killed = []
+
+        def kill_a_node() -> None:  # once the demos run, end the first worker node
+            while not list((out / ".work").glob("*/*/perceive.done.json")):
+                time.sleep(0.2)
+            pid = _worker_raylets()[0]
+            os.kill(pid, signal.SIGKILL)
+            killed.append(pid)
+
+        threading.Thread(target=kill_a_node, daemon=True).start()
+        report = curate.curate(videos, out, curate.CurateConfig.from_dict(CONFIG),
+                               executor="ray", address=f"127.0.0.1:{port}", workers=2,
+                               log=lambda m: None)  # fmt: skip
+    finally:
+        ray.shutdown()
+        subprocess.run([ray_cli, "stop", "--force"], capture_output=True)
+    assert killed
+    rows = {r["demo"]: r for r in report["rows"]}
+    assert all(r["error"] is None and r["episodes"] >= 1 for r in rows.values()), rows
+    assert len(report["retried"]) >= 1 and all(rows[d]["retries"] >= 1 for d in report["retried"])
+    assert all("Ray worker or node was lost" in rows[d]["note"] for d in report["retried"])
+    ds = datasets.load(out)
+    per_demo = [json.loads(e["meta"])["demo"] for e in ds.episodes]
+    assert {d: per_demo.count(d) for d in rows} == {d: r["episodes"] for d, r in rows.items()}
+    keys = [(json.loads(e["meta"])["demo"], json.loads(e["meta"])["rollout"]) for e in ds.episodes]
+    assert len(set(keys)) == len(keys)

@@ -54,7 +54,10 @@ class DemoResult:
     evaluation: Evaluation | None = None
     traceback: str | None = None
     note: str | None = None
-    """Why the demo was not processed although nothing failed (e.g. already in the dataset)."""
+    """Why the demo was not processed although nothing failed (e.g. already in the dataset),
+    or that it was run again."""
+    retries: int = 0
+    """Times it was run again after its Ray worker or node was lost."""
 
 
 def _dead(job: dict, why: str) -> DemoResult:

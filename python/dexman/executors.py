@@ -216,11 +216,30 @@ def _call(task, *args, **kwargs):
     return task(*args, **kwargs)
 
 
+RAY_RETRIES = 2
+"""Times a demo is run again after its Ray worker or node was lost (not after its own error)."""
+
+
+def _lost(ray, exc: BaseException) -> str | None:
+    """Why ``exc`` means the task's worker or node was lost (so another may run it), or None
+    for the task's own failure."""
+    ex = ray.exceptions
+    names = ("NodeDiedError", "WorkerCrashedError", "LocalRayletDiedError", "ObjectLostError",
+             "OwnerDiedError")  # fmt: skip
+    kinds = tuple(getattr(ex, n) for n in names if hasattr(ex, n))
+    if isinstance(exc, kinds):
+        return type(exc).__name__
+    return None
+
+
 def run_ray(jobs, task, dead, workers: int, threads: int, address: str | None, emit, finish,
             timeout: float = 60.0) -> None:  # fmt: skip
-    """One Ray task per demo; a task that raises or whose worker dies fails only its demo.
-    The work dir must be on a filesystem every node sees. Connecting to the cluster (or
-    starting a local one) that takes longer than ``timeout`` s is an error naming it."""
+    """One Ray task per demo; a task that raises fails only its demo, and one whose worker or
+    node is lost (a node killed, a worker crashed) runs again on another, up to
+    :data:`RAY_RETRIES` times, resuming from the stage cache: the result's ``retries`` and
+    ``note`` say so. The work dir must be on a filesystem every node sees. Connecting to the
+    cluster (or starting a local one) that takes longer than ``timeout`` s is an error naming
+    it."""
     try:
         import ray
     except ImportError as exc:
@@ -230,16 +249,33 @@ def run_ray(jobs, task, dead, workers: int, threads: int, address: str | None, e
     # Ray takes a function or a class, not a partial: the task rides along as an argument.
     remote = ray.remote(num_cpus=threads, max_retries=0)(_call)
     refs = {}
-    for j in jobs:
-        j["launched"] = time.perf_counter()
+
+    def submit(j) -> None:
         args = (task, j["path"], j["name"], j["work"], j["config"], threads)
         refs[remote.remote(*args, digest=j.get("digest", ""))] = j
+
+    for j in jobs:
+        j["launched"] = time.perf_counter()
+        submit(j)
     while refs:
         ready, _ = ray.wait(list(refs), num_returns=1)
         job = refs.pop(ready[0])
         try:
             res = ray.get(ready[0])
         except Exception as exc:
+            why = _lost(ray, exc)
+            if why is not None and job.get("retries", 0) < RAY_RETRIES:
+                job["retries"] = job.get("retries", 0) + 1
+                job.setdefault("lost", []).append(why)
+                emit(f"{job['name']}: its Ray worker or node was lost ({why}); running it again")
+                submit(job)
+                continue
             res = dead(job, f"the Ray task failed ({type(exc).__name__}: {exc})")
             emit(f"{job['name']}: {res.error}")
+        if job.get("retries"):
+            res.retries = job["retries"]
+            again = f"run {job['retries'] + 1} times: its Ray worker or node was lost " + (
+                f"({', '.join(job['lost'])})"
+            )
+            res.note = f"{res.note}; {again}" if res.note else again
         finish(res)

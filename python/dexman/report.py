@@ -17,9 +17,9 @@ def row(res, metrics: dict, episodes: int) -> dict:
     reached, ``success_rate``, ``E_r`` (rad), ``E_t`` (m), ``baseline_success_rate``,
     ``mask_iou``, ``training`` (the updates trained, the kept policy's update and why
     training stopped: :func:`dexman.rl.runs.evaluate`), ``episodes`` (its episodes in the
-    dataset), ``seconds`` (wall),
-    ``stage_seconds``, ``error`` (None when it got through), ``note`` (why a demo was
-    skipped), ``provenance`` (what produced each perceived quantity:
+    dataset), ``seconds`` (wall), ``stage_seconds``, ``error`` (None when it got through),
+    ``note`` (why a demo was skipped, or that it was run again), ``retries`` (runs after a
+    lost Ray worker or node), ``provenance`` (what produced each perceived quantity:
     :attr:`~dexman.perception.HandObjectTrack.provenance`) and ``placement`` (the placement
     for reach and the object's collision shape: :class:`dexman.stages.scene.PlacedScene`)."""
     return {
@@ -38,6 +38,7 @@ def row(res, metrics: dict, episodes: int) -> dict:
         "stage_seconds": res.times,
         "error": res.error,
         "note": res.note,
+        "retries": getattr(res, "retries", 0),
         "provenance": metrics.get("provenance"),
         "placement": metrics.get("placement"),
     }
@@ -164,6 +165,7 @@ def write(out: Path, videos: Path, cfg_hash: str, names: list[str], rows: list[d
         "processed": sum(1 for r in rows if r["error"] is None and r["stage"] == last),
         "episodes": sum(r["episodes"] for r in rows),
         "interrupted": interrupted,
+        "retried": [r["demo"] for r in rows if r.get("retries")],
         "seconds": time.perf_counter() - started,
         "rows": rows,
     }
