@@ -131,3 +131,18 @@ def test_render_and_inspect_work_from_any_directory(tmp_path, skills, monkeypatc
     assert cli.main(["inspect", "--check", str(skills)]) == 0
     card = (skills / "README.md").read_text()
     assert "LeRobotDataset" in card and "observation.images.head" in card and "rest" in card
+
+
+def test_the_environment_state_is_the_object_and_its_target(skills):
+    """LeRobot's state policies read ``observation.environment_state`` (ACT and diffusion
+    refuse a state input without it or an image): the object's pose, then the demo's target."""
+    ours = datasets.load(skills)
+    feat = ours.info["features"]["observation.environment_state"]
+    assert feat["shape"] == [14] and feat["names"][:3] == ["object_0.x", "object_0.y", "object_0.z"]
+    assert feat["names"][7] == "target_0.x"
+    ep = ours.episode(0)
+    env = ep["observation.environment_state"]
+    assert np.array_equal(env[:, :7], ep["observation.object_pose"])
+    assert np.array_equal(env[:, 7:], ep["reference.object_pose"])
+    ds = _lerobot()("local/skills", root=skills)
+    assert tuple(ds[0]["observation.environment_state"].shape) == (14,)

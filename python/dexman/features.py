@@ -14,6 +14,9 @@ dimensions per pose (its last row), whose zero std turns into NaN under normalis
 ``observation.object_pose``    each object's pose, world frame: ``object_<o>.<x..qz>``
 ``observation.wrist_pose``     each wrist's pose, world frame: ``<side>_wrist.<x..qz>``
 ``observation.keypoints``      the robot's keypoints, world frame: ``<site>.<x, y, z>``
+``observation.environment_     what LeRobot's state policies read besides the robot's joints:
+state``                        each object's pose and where the demo wants it at this frame,
+                               ``object_<o>.<x..qz>`` then ``target_<o>.<x..qz>``
 ``reference.q``                the retargeted joint positions at the episode's frames
 ``reference.object_pose``      the reference object poses (as the observed ones)
 ``reference.human_keypoints``  the human keypoints: ``<side>.<keypoint>.<x, y, z>``
@@ -114,4 +117,14 @@ def from_episode(
             out[key], names[key] = flat, [f"{key}_{i}" for i in range(flat.shape[1])]
         if out[key].ndim == 2 and out[key].shape[1] != len(names[key]):
             raise InvalidInputError(f"{key}: {out[key].shape[1]} values, {len(names[key])} names")
+    if "observation.object_pose" in out and "reference.object_pose" in out:
+        # ACT and diffusion take a state input only beside an image or this key. The object
+        # alone does not say where in the motion a frame is (a lift and a put-down pass the
+        # same poses); the demo's target for the frame does, as the residual policy's
+        # observation has it.
+        key = "observation.environment_state"
+        out[key] = np.concatenate([out["observation.object_pose"], out["reference.object_pose"]], 1)
+        names[key] = names["observation.object_pose"] + [
+            n.replace("object_", "target_", 1) for n in names["reference.object_pose"]
+        ]
     return out, names
