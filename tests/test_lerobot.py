@@ -146,3 +146,41 @@ def test_the_environment_state_is_the_object_and_its_target(skills):
     assert np.array_equal(env[:, 7:], ep["reference.object_pose"])
     ds = _lerobot()("local/skills", root=skills)
     assert tuple(ds[0]["observation.environment_state"].shape) == (14,)
+
+
+def test_per_episode_stats_let_lerobot_delete_an_episode_and_keep_valid_stats(
+    tmp_path, skills, monkeypatch
+):
+    """``meta/episodes`` holds each episode's stats (``stats/<feature>/<stat>``) as LeRobot
+    v3.0 writes them; its ``delete_episodes`` aggregates the remaining episodes' into the new
+    dataset's ``stats.json``, which must match the frames that remain."""
+    _lerobot()
+    tools = pytest.importorskip("ledataset.datasets.dataset_tools")
+    import importlib
+    import sys
+
+    from ledataset.datasets.lerobot_dataset import LeRobotDataset
+
+    # The standalone package's dataset_tools still imports lerobot.datasets.utils by the
+    # original package's name: point that name at its own module.
+    for name in ("lerobot", "lerobot.datasets", "lerobot.datasets.utils"):
+        if name not in sys.modules:
+            monkeypatch.setitem(sys.modules, name, importlib.import_module("ledataset" + name[7:]))
+
+    ours = datasets.load(skills)
+    assert ours.info["dexman"]["episode_stats"] is True
+    src = LeRobotDataset("local/skills", root=skills)
+    out = tmp_path / "edited"
+    edited = tools.delete_episodes(src, [0], output_dir=out, repo_id="local/edited")
+    stats = edited.meta.stats
+    kept = [k for k in range(len(ours)) if k != 0]
+    state = np.concatenate([ours.episode(k)["observation.state"] for k in kept])
+    got = stats["observation.state"]
+    assert int(np.ravel(got["count"])[0]) == len(state) == edited.meta.total_frames
+    assert np.allclose(np.ravel(got["mean"]), state.mean(0), atol=1e-6)
+    assert np.allclose(np.ravel(got["min"]), state.min(0)) and np.allclose(
+        np.ravel(got["max"]), state.max(0)
+    )
+    assert np.allclose(np.ravel(got["std"]), state.std(0), atol=1e-5)
+    img = stats["observation.images.head"]["mean"]
+    assert np.asarray(img).size == 3 and np.isfinite(np.asarray(img)).all()

@@ -7,6 +7,7 @@
     meta/tasks.parquet                              task (string) -> task_index
     meta/episodes/chunk-XXX/file-XXX.parquet        one row per episode: its length, where its
                                                     frames are, its task, dexman's metadata
+                                                    and its own stats (stats/<feature>/<stat>)
     meta/stats.json                                 per-feature mean/std/min/max/count
     data/chunk-XXX/file-XXX.parquet                 the frames of one or more episodes
     assets/                                         object meshes referred to by the episodes
@@ -369,6 +370,9 @@ class DatasetWriter:
             groups[-1].append((arrays, e))
             size += nbytes
         written, idx = [], nxt
+        # Per-episode stats in every episodes file or in none: a dataset begun without them
+        # (before they were written) goes on without them, so that its files keep one schema.
+        with_stats = bool(info.get("dexman", {}).get("episode_stats")) if info else True
         for group in groups:
             tables, rows = [], []
             file_frames = 0  # frames before this episode in the group's video files
@@ -400,6 +404,13 @@ class DatasetWriter:
                     row[f"videos/{k}/file_index"] = idx[1]
                     row[f"videos/{k}/from_timestamp"] = file_frames / self.fps
                     row[f"videos/{k}/to_timestamp"] = (file_frames + L) / self.fps
+                if with_stats:  # the episode's own, as LeRobot keeps them for its edits
+                    own: dict = {}
+                    _update_stats(own, arrays)
+                    _update_image_stats(own, e.videos)
+                    for k, st in own.items():
+                        for name, v in st.items():
+                            row[f"stats/{k}/{name}"] = np.ravel(v).tolist()
                 rows.append(row)
                 _update_stats(stats, arrays)
                 _update_image_stats(stats, e.videos)
@@ -414,7 +425,9 @@ class DatasetWriter:
                     path, lambda p, c=clip, k=k: video_info.__setitem__(
                         k, encode_mp4(c, p, self.fps)), ".mp4.tmp")  # fmt: skip
             _write_table(pa.concat_tables(tables), self.root / DATA_PATH.format(**fmt))
-            _write_table(_episodes_table(rows, video_keys), self.root / EPISODES_PATH.format(**fmt))
+            stats_keys = [k for k in rows[0] if k.startswith("stats/")] if with_stats else []
+            _write_table(_episodes_table(rows, video_keys, stats_keys),
+                         self.root / EPISODES_PATH.format(**fmt))  # fmt: skip
             idx = _next_index(*idx, self.chunks_size)
         if len(tasks) != n_tasks or not info:
             _write_table(_tasks_table(tasks), self.root / "meta" / "tasks.parquet")
@@ -442,7 +455,7 @@ class DatasetWriter:
             "video_path": VIDEO_PATH if video_keys else None,
             "splits": {"train": f"0:{total}"},
             "features": features,
-            "dexman": {"layout": LAYOUT, "next_file": list(idx)},
+            "dexman": {"layout": LAYOUT, "next_file": list(idx), "episode_stats": with_stats},
         }
         # info.json last: the commit. A reader that finds it finds the rest consistent.
         _write_json(self.info, self.root / "meta" / "info.json")

@@ -86,7 +86,9 @@ def _next_file(root: Path, info: dict) -> tuple[int, int]:
     return _next_index(c, f, int(info.get("chunks_size", 1000)))
 
 
-def _episodes_table(rows: list[dict], video_keys=()):
+def _episodes_table(rows: list[dict], video_keys=(), stats_keys=()):
+    """The episodes' metadata rows as a table; ``stats_keys``: the per-episode stats columns
+    (``stats/<feature>/<stat>``, LeRobot v3.0's), lists of floats (``count``: of ints)."""
     import pyarrow as pa
 
     fields = [
@@ -100,6 +102,9 @@ def _episodes_table(rows: list[dict], video_keys=()):
                    (f"videos/{k}/from_timestamp", pa.float64()),
                    (f"videos/{k}/to_timestamp", pa.float64())]  # fmt: skip
     fields += [(KEY_COLUMN, pa.string()), ("meta", pa.string())]
+    fields += [
+        (k, pa.list_(pa.int64() if k.endswith("/count") else pa.float64())) for k in stats_keys
+    ]
     return pa.Table.from_pylist(rows, schema=pa.schema(fields))
 
 
