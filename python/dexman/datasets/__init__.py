@@ -404,16 +404,13 @@ class DatasetWriter:
                     row[f"videos/{k}/file_index"] = idx[1]
                     row[f"videos/{k}/from_timestamp"] = file_frames / self.fps
                     row[f"videos/{k}/to_timestamp"] = (file_frames + L) / self.fps
-                if with_stats:  # the episode's own, as LeRobot keeps them for its edits
-                    own: dict = {}
-                    _update_stats(own, arrays)
-                    _update_image_stats(own, e.videos)
-                    for k, st in own.items():
-                        for name, v in st.items():
-                            row[f"stats/{k}/{name}"] = np.ravel(v).tolist()
+                own: dict | None = {} if with_stats else None
+                _update_stats(stats, arrays, own)
+                _update_image_stats(stats, e.videos, own=own)
+                for k, st in (own or {}).items():  # its own, as LeRobot keeps them for its edits
+                    for name, v in st.items():
+                        row[f"stats/{k}/{name}"] = np.ravel(v).tolist()
                 rows.append(row)
-                _update_stats(stats, arrays)
-                _update_image_stats(stats, e.videos)
                 written.append(ep)
                 start += L
                 file_frames += L
