@@ -38,7 +38,7 @@ from dexman import geom
 from dexman import robot as robot_mod
 from dexman.errors import DemoError
 from dexman.perception import estimators
-from dexman.perception.align import align_scene, facing, scene_axes, table_plane
+from dexman.perception.align import align_scene, facing, table_plane
 from dexman.perception.depth import (
     HAND_SCALES,
     align_depth_chunks,
@@ -218,9 +218,9 @@ MAX_REACH = 1.2
 a lean); a body detection farther away is a false one."""
 
 
-def _reconstruct(demo, gray, depth, masks, hand_masks, cfg, hands, hand_valid):
-    """The object's mesh and poses from the depth, for a demo without a mesh."""
-    plane = table_plane(depth[0], masks[0], hand_masks, demo.K, cfg)
+def _reconstruct(demo, gray, depth, masks, hand_masks, cfg, hands, hand_valid, plane):
+    """The object's mesh and poses from the depth, for a demo without a mesh, on the table's
+    ``plane`` (None: too little table seen)."""
     if plane is None:
         raise DemoError(
             f"{demo.path}: no object mesh (object.obj), and too little table in the first "
@@ -339,8 +339,9 @@ def perceive(
             notes.append(f"depth: rescaled by the hand x{scale:.3f}")
             prov["depth"] += f", rescaled by the hand x{scale:.3f}"
     timings["depth"] = time.perf_counter() - t0
-    # Object.
+    # Object, on the table found once for the object's frame and the scene's gravity.
     t0 = time.perf_counter()
+    plane = table_plane(depth[0], masks[0], hand_masks, demo.K, cfg, notes)
     mesh = demo.mesh()
     poses_sidecar = demo.poses()
     scale = 1.0
@@ -350,7 +351,7 @@ def perceive(
         else f"tracked ({cfg.method}: point tracks, RANSAC Kabsch, ICP)"
     )  # fmt: skip
     if mesh is None:
-        rec = _reconstruct(demo, gray, depth, masks, hand_masks, cfg, hands, hand_valid)
+        rec = _reconstruct(demo, gray, depth, masks, hand_masks, cfg, hands, hand_valid, plane)
         vertices, faces, T_cam_obj, conf = rec.vertices, rec.faces, rec.T_cam_obj, rec.confidence
         notes.extend(rec.notes)
     elif poses_sidecar is not None:
@@ -367,7 +368,7 @@ def perceive(
         if first is None:
             raise DemoError(f"{demo.path}: the object is never visible in its masks")
         obs0 = geom.unproject_depth(depth[first], demo.K, masks[first])
-        up, forward = scene_axes(depth[0], masks[0], hand_masks, demo, cfg)
+        up, forward = (None, None) if plane is None else (plane.normal, facing(plane.normal, demo))
         T0, scale, model = initial_pose(
             obs0, vertices, faces, cfg, up, forward, masks[first], demo.K
         )
@@ -385,7 +386,6 @@ def perceive(
     say(f"object: scale {scale:.2f}, {valid.mean():.0%} valid frames")
     # Scene.
     t0 = time.perf_counter()
-    plane = table_plane(depth[0], masks[0], hand_masks, demo.K, cfg, notes)
     if plane is None:
         raise DemoError(
             f"{demo.path}: fewer than 50 table points in the first frame: cannot find gravity"

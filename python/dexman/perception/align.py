@@ -10,7 +10,7 @@ import numpy as np
 from dexman import geom
 from dexman.errors import DemoError
 
-__all__ = ["align_scene", "scene_axes", "table_plane", "table_points"]
+__all__ = ["align_scene", "facing", "table_plane", "table_points"]
 
 
 def _rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -139,15 +139,6 @@ def _ordinal(i: int) -> str:
 
 def _object_offset(obj, plane) -> float:
     return float(np.median(obj @ plane.normal + plane.offset))
-
-
-def scene_axes(depth0, mask0, hand_masks, demo, cfg):
-    """Up (the table normal, ``(3,)``) and the person's forward (``(3,)``), camera frame, from
-    the first frame's depth ``(H, W)``, object mask and hand masks; ``None`` if unknown."""
-    plane = table_plane(depth0, mask0, hand_masks, demo.K, cfg)
-    if plane is None:
-        return None, None
-    return plane.normal, facing(plane.normal, demo)
 
 
 def facing(up, demo):
