@@ -6,11 +6,15 @@ import numpy as np
 
 from dexman.errors import DexmanError
 
-__all__ = ["BONES", "detect_body", "detect_hands", "skeleton_length"]
+__all__ = ["BONES", "PALM", "detect_body", "detect_hands", "skeleton_length"]
 
 
 BONES = tuple((0 if j % 4 == 1 else j - 1, j) for j in range(1, 21))
 """The 20 bones of MediaPipe's 21-keypoint hand: each finger from the wrist (0) out."""
+
+
+PALM = (0, 1, 5, 9, 13, 17)
+"""The hand's keypoints that move as one body: the wrist, the thumb's base, the knuckles."""
 
 
 def skeleton_length(X: np.ndarray) -> np.ndarray:

@@ -21,7 +21,7 @@ from __future__ import annotations
 import numpy as np
 
 from dexman.perception.depth import FINGER_RADIUS
-from dexman.perception.hands import BONES
+from dexman.perception.hands import BONES, PALM
 
 __all__ = [
     "FOREGROUND_MARGIN",
@@ -34,9 +34,6 @@ __all__ = [
 FOREGROUND_MARGIN = 0.04
 """How much nearer than the static scene a pixel must be to be foreground, metres: above the
 depth's noise at a metre or two, below a forearm's thickness."""
-
-PALM = (0, 1, 5, 9, 13, 17)
-"""The palm's keypoints (wrist, thumb base, the four knuckles)."""
 
 
 def background_depth(depth: np.ndarray, min_seen: int = 3) -> np.ndarray:
@@ -76,7 +73,6 @@ def hand_mask(
     H, W = shape
     p = np.round(uv).astype(np.int32)
     r = max(round(float(radius_px)), 1)
-    parts = [(cv2.convexHull(p[list(PALM)]), None)] + [((a, b), None) for a, b in BONES]
     zbuf = np.full(shape, np.inf, np.float32)
     out = np.zeros(shape, bool)
     lo = np.maximum(p.min(axis=0) - r - 1, 0)
@@ -85,10 +81,10 @@ def hand_mask(
         return out
     sub = np.zeros((hi[1] - lo[1], hi[0] - lo[0]), np.uint8)
     q = p - lo
-    for k, (part, _) in enumerate(parts):
+    for part in [None, *BONES]:  # the palm, then each bone
         sub[:] = 0
-        if k == 0:
-            cv2.fillConvexPoly(sub, part - lo, 1)
+        if part is None:
+            cv2.fillConvexPoly(sub, cv2.convexHull(q[list(PALM)]), 1)
             zk = float(np.mean(z[list(PALM)])) if z is not None else 0.0
         else:
             a, b = part

@@ -10,6 +10,7 @@ import numpy as np
 
 from dexman import geom
 from dexman.errors import ConvergenceError, DexmanError
+from dexman.perception.hands import PALM
 
 __all__ = ["fit_pose", "initial_pose", "thin", "track_poses"]
 
@@ -92,9 +93,6 @@ def initial_pose(observed, vertices, faces, cfg, up=None, forward=None, mask=Non
 CONTACT = 0.03
 """A hand holds the object when one of its keypoints is this close to the object's posed
 points, metres (a fingertip's keypoint sits a finger's half-width off the surface)."""
-
-PALM = (0, 1, 5, 9, 13, 17)
-"""The hand's keypoints that move as one body (wrist, thumb base, knuckles)."""
 
 
 def hand_motion(hands, valid, i, posed) -> np.ndarray | None:
