@@ -42,21 +42,11 @@ def render_episode(
     mocap source, or moved files) only the simulation is drawn, from
     :func:`~dexman.cameras.default_camera`."""
     import cv2
-    import trimesh
 
     ep = dataset.episode(episode)
     meta = ep["meta"]
     robot = robot_mod.load(dataset.info.get("robot_type", robot_mod.DEFAULT_ROBOT))
-    mesh_path = dataset.root / meta["object_mesh"]
-    if not mesh_path.resolve().is_relative_to(dataset.root.resolve()):
-        raise InvalidInputError(
-            f"{meta['object_mesh']}: the episode's object mesh is outside the dataset "
-            f"{dataset.root}; assets are read only from inside it"
-        )
-    try:
-        obj = trimesh.load(mesh_path, force="mesh", process=False)
-    except (OSError, ValueError) as exc:
-        raise InvalidInputError(f"{mesh_path}: the episode's object mesh is unreadable") from exc
+    vertices, faces = dataset.object_mesh(meta)
     cam = meta.get("camera")
     q = ep["observation.state"]
     poses = ep["observation.object_pose"]
@@ -84,7 +74,7 @@ def render_episode(
         float(getattr(demo, "fps", 0)) if frames is not None else 0.0,
     )
     base = np.asarray(meta.get("robot_base")) if meta.get("robot_base") is not None else None
-    scene = cameras.Scene(robot, obj.vertices, obj.faces, meta.get("table"), base)
+    scene = cameras.Scene(robot, vertices, faces, meta.get("table"), base)
     view = cameras.Camera(K, T_world_cam, H, W)
     width = 2 * W if frames is not None else W
     out = Path(out)

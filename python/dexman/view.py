@@ -23,7 +23,7 @@ import numpy as np
 
 from dexman import _rotations, cameras, geom
 from dexman import robot as robot_mod
-from dexman.errors import DexmanError, InvalidInputError
+from dexman.errors import DexmanError
 
 __all__ = ["Skill", "from_dataset", "from_run", "serve", "write_recording"]
 
@@ -74,19 +74,11 @@ def from_dataset(dataset, episode: int) -> Skill:
     Raises:
         InvalidInputError: no such episode, or its object mesh is outside the dataset.
     """
-    import trimesh
-
     from dexman.features import poses4x4
 
     ep = dataset.episode(episode)
     meta = ep["meta"]
-    mesh_path = dataset.root / meta["object_mesh"]
-    if not mesh_path.resolve().is_relative_to(dataset.root.resolve()):
-        raise InvalidInputError(
-            f"{meta['object_mesh']}: the episode's object mesh is outside the dataset "
-            f"{dataset.root}; assets are read only from inside it"
-        )
-    obj = trimesh.load(mesh_path, force="mesh", process=False)
+    vertices, faces = dataset.object_mesh(meta)
     q = np.asarray(ep["observation.state"], float)
     L = len(q)
     human = np.asarray(ep["reference.human_keypoints"], float).reshape(L, 2, -1, 3)
@@ -101,8 +93,8 @@ def from_dataset(dataset, episode: int) -> Skill:
         human=np.where(seen[..., None, None], human, np.nan),
         robot_keypoints=np.asarray(ep["observation.keypoints"], float).reshape(L, 2, -1, 3),
         scalars=scalars,
-        vertices=np.asarray(obj.vertices, float),
-        faces=np.asarray(obj.faces, np.int64),
+        vertices=vertices,
+        faces=faces,
         robot=dataset.info.get("robot_type", robot_mod.DEFAULT_ROBOT),
         base=None if base is None else np.asarray(base, float),
         table=meta.get("table"),

@@ -95,6 +95,28 @@ class SkillDataset:
         out["meta"] = json.loads(e["meta"])
         return out
 
+    def object_mesh(self, meta: dict) -> tuple[np.ndarray, np.ndarray]:
+        """``(vertices (V, 3), faces (F, 3))`` of an episode's object mesh (its ``meta``'s
+        ``object_mesh``, under ``assets/``), object frame, metres.
+
+        Raises:
+            InvalidInputError: the path leads outside the dataset (assets are read only from
+                inside it), or the mesh is unreadable.
+        """
+        import trimesh
+
+        path = self.root / meta["object_mesh"]
+        if not path.resolve().is_relative_to(self.root.resolve()):
+            raise InvalidInputError(
+                f"{meta['object_mesh']}: the episode's object mesh is outside the dataset "
+                f"{self.root}; assets are read only from inside it"
+            )
+        try:
+            obj = trimesh.load(path, force="mesh", process=False)
+        except (OSError, ValueError) as exc:
+            raise InvalidInputError(f"{path}: the episode's object mesh is unreadable") from exc
+        return np.asarray(obj.vertices, np.float64), np.asarray(obj.faces, np.int64)
+
     def video(self, k: int, key: str) -> np.ndarray:
         """Episode ``k``'s camera view ``key`` (e.g. ``observation.images.head``), decoded:
         ``(L, H, W, 3)`` uint8 RGB."""
