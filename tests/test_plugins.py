@@ -42,21 +42,28 @@ class CodeMasks(GrabCutMasks):
         return super().__call__(frames, first_mask, depth, person)
 
 
+def install(site: Path, package: str, module: str | None, entry_points: str, monkeypatch) -> Path:
+    """Installs ``package`` into the folder ``site`` as pip would (its module, if any, and a
+    dist-info with ``entry_points``, the text of ``entry_points.txt``) and puts ``site`` on
+    ``sys.path``, which spawned workers inherit. Returns the dist-info folder."""
+    if module is not None:
+        (site / package).mkdir(parents=True)
+        (site / package / "__init__.py").write_text(module)
+    info = site / f"{package}-0.1.dist-info"
+    info.mkdir(parents=True)
+    name = package.replace("_", "-")
+    (info / "METADATA").write_text(f"Metadata-Version: 2.1\nName: {name}\nVersion: 0.1\n")
+    (info / "entry_points.txt").write_text(entry_points)
+    monkeypatch.syspath_prepend(str(site))
+    return info
+
+
 @pytest.fixture
 def plugin(tmp_path, monkeypatch):
     """A package installed as pip would (its module and a dist-info with the entry point) on
     a folder of ``sys.path``, which spawned workers inherit."""
-    site = tmp_path / "site"
-    (site / "dexman_plugin_fixture").mkdir(parents=True)
-    (site / "dexman_plugin_fixture" / "__init__.py").write_text(PLUGIN)
-    info = site / "dexman_plugin_fixture-0.1.dist-info"
-    info.mkdir()
-    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: dexman-plugin-fixture\n"
-                                   "Version: 0.1\n")  # fmt: skip
-    (info / "entry_points.txt").write_text(
-        "[dexman.estimators]\nmasks.marking = dexman_plugin_fixture:MarkingMasks\n"
-    )
-    monkeypatch.syspath_prepend(str(site))
+    entry = "[dexman.estimators]\nmasks.marking = dexman_plugin_fixture:MarkingMasks\n"
+    install(tmp_path / "site", "dexman_plugin_fixture", PLUGIN, entry, monkeypatch)
     marks = tmp_path / "marks"
     marks.mkdir()
     monkeypatch.setenv("DEXMAN_PLUGIN_MARKS", str(marks))
@@ -127,12 +134,8 @@ def test_an_estimator_that_cannot_reach_the_workers_is_named(tmp_path, demo_src)
 
 
 def test_a_plugin_with_a_bad_name_or_import_is_named(tmp_path, monkeypatch):
-    site = tmp_path / "site"
-    info = site / "broken-0.1.dist-info"
-    info.mkdir(parents=True)
-    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: broken\nVersion: 0.1\n")
-    (info / "entry_points.txt").write_text("[dexman.estimators]\nhands.gone = no_such_mod:X\n")
-    monkeypatch.syspath_prepend(str(site))
+    entry = "[dexman.estimators]\nhands.gone = no_such_mod:X\n"
+    info = install(tmp_path / "site", "broken", None, entry, monkeypatch)
     from dexman.errors import DexmanError
 
     with pytest.raises(DexmanError, match=r"gone.*no_such_mod:X.*does not load"):
@@ -146,21 +149,15 @@ def test_a_robot_plugin_is_loaded_by_its_name(tmp_path, monkeypatch):
     from dexman import robot
     from dexman.errors import RobotModelError
 
-    site = tmp_path / "site"
-    (site / "dexman_robot_fixture").mkdir(parents=True)
-    (site / "dexman_robot_fixture" / "__init__.py").write_text(
+    module = (
         "from dexman.robot import _builtin_path\n\n\n"
         "def path():\n    return _builtin_path('g1_shadow')\n\n\n"
         "def nowhere():\n    return '/no/such/robot.xml'\n"
     )
-    info = site / "dexman_robot_fixture-0.1.dist-info"
-    info.mkdir()
-    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: dexman-robot-fixture\n"
-                                   "Version: 0.1\n")  # fmt: skip
-    (info / "entry_points.txt").write_text(
+    entry = (
         "[dexman.robots]\nmy_g1 = dexman_robot_fixture:path\nlost = dexman_robot_fixture:nowhere\n"
     )
-    monkeypatch.syspath_prepend(str(site))
+    install(tmp_path / "site", "dexman_robot_fixture", module, entry, monkeypatch)
     r = robot.load("my_g1")
     assert r.name == "my_g1" and r.dof == robot.load("g1_shadow").dof
     with pytest.raises(RobotModelError, match=r"lost.*no file"):
